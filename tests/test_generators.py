@@ -189,3 +189,20 @@ def test_parity_separates_chamber_leaks(model, scenario):
     assert scores["chamber_n"] > scores["chamber_p"] + 0.4, scores
     assert scores["all"] > 0.3, scores
     assert "chamber_n" not in par.quiet_groups(scores)
+
+
+def test_reversal_variance_is_the_friction_linearisation_error_across_the_knee(model):
+    from pneudiag.engine.lpv import reversal_variance
+    from pneudiag.model.actuator import HEALTHY, P_COUL, P_MASS, P_VEPS
+
+    P, F, dt = model.params, HEALTHY.vector(), 1e-3
+    ve = P[P_VEPS]
+    bound = (2.0 * P[P_COUL] * dt / P[P_MASS]) ** 2 / 3.0  # the whole Coulomb jump for a whole step
+    across = reversal_variance(3 * ve, -3 * ve, P, F, dt)
+    assert 0.5 * bound < across <= bound
+    assert reversal_variance(-3 * ve, 3 * ve, P, F, dt) == pytest.approx(across)  # symmetric
+    # Where the tanh is a line (stuck, |v| << v_eps) or flat (sliding clear of v = 0) the
+    # step's linearisation holds: no extra variance.
+    assert reversal_variance(0.05 * ve, -0.05 * ve, P, F, dt) < 1e-4 * bound
+    assert reversal_variance(40 * ve, 30 * ve, P, F, dt) < 1e-8 * bound
+    assert reversal_variance(0.1, 0.1, P, F, dt) == 0.0

@@ -34,7 +34,7 @@ from numba import njit
 
 from ..model.actuator import F_FRICTION, F_GAIN, P_AREA_N, P_AREA_P, P_COUL, P_MASS, P_TAU, P_VEPS, P_VISC
 from ..model.linear import force_balance, jacobian
-from .lpv import NZ, clamp, continuous, discretise_ws, expm_phi_apply5
+from .lpv import NZ, clamp, continuous, discretise_ws, expm_phi_apply5, reversal_variance
 
 HYP_NONE, HYP_PLANT, HYP_NULL, HYP_BIAS, HYP_DRIFT, HYP_GAIN = range(6)
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -262,12 +262,14 @@ def _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_in
                 svar[k, c] = s_ii
             _sequential_update(k, z, zp, Pk, hs, hidx, hcnt, innov, r, nis, loglik, ph, nz)
         clamp(z, P)
+        v0 = z[3]
         _model_into(z, u_open[k], P, F0, hyp_kind, hyp_index, half_range, A, f, F, Fp, A4, dfds, f4, A5, f5)
         discretise_ws(A, f, dt, scale, Ad, step, M, E, X, X2, X3, X4, B, tmp, g, gx, g2, g3, g4, b, t)
         for i in range(nz):
             z[i] += step[i]
         clamp(z, P)
         _propagate(Pk, Ad, q, dt, tmp, nz)
+        Pk[3, 3] += reversal_variance(v0, z[3], P, F, dt)
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
@@ -358,6 +360,7 @@ def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis
                         Pk[i, j] -= ki * ph[j]
                         Pk[j, i] = Pk[i, j]
         clamp(z, P)
+        v0 = z[3]
         # Predict: re-linearise at the posterior, discretise, propagate.
         # (lpv.continuous written out: M = A dt and g = f in scaled units straight from the Jacobian)
         jacobian(z[0], z[1], z[2], z[3], z[4], P, F0, True, A4, dfds, f4)
@@ -381,6 +384,7 @@ def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis
             for j in range(NZ):
                 Ad[i, j] = E[i, j] * Ri[i, j]
         _propagate5(Pk, Ad, q, dt, tmp)
+        Pk[3, 3] += reversal_variance(v0, z[3], P, F0, dt)
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})

@@ -9,7 +9,7 @@ so healthy data give roughly unit variance before calibration refines it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
@@ -24,13 +24,29 @@ class FilterTuning:
 
     They stand for what the linearised model does not know: flow-model error in each
     chamber (Pa^2/s), unmodelled force (velocity, (m/s)^2/s) and the spool's response.
-    Values from the healthy residuals of the seed rig; ``fit`` may replace them.
+    Values from the healthy residuals of the seed rig; a calibration stores the ones it
+    was made with.
+
+    q_velocity is kept small: through the friction's slope (F_c / v_eps, ~800 N s/m at
+    v = 0) velocity variance becomes predicted acceleration variance, so a large value makes
+    the acceleration residual ~20x too quiet whenever the piston sticks and the CUSUMs
+    see a residual whose scale changes with the regime. The steps across the Coulomb knee,
+    where the linearisation does fail, get their own variance (lpv.reversal_variance).
     """
 
     q_pressure: float = 1e7
     q_position: float = 1e-10
-    q_velocity: float = 4e-3
+    q_velocity: float = 1e-5
     q_spool: float = 1e-3
+    # Isolation fits hypotheses to faulty data that none of them models exactly (a size that
+    # ramps, a leak whose flow law is not the orifice's); room for unmodelled force lets the
+    # likelihoods rank what each explains instead of punishing a near fit (benchmarked:
+    # class right 96 % with it, 92 % with detection's value).
+    q_velocity_isolation: float = 4e-3
+
+    def for_isolation(self) -> "FilterTuning":
+        """The tuning of the isolation filters, observer bank and parity residuals."""
+        return replace(self, q_velocity=max(self.q_velocity, self.q_velocity_isolation))
 
     def vector(self) -> np.ndarray:
         return np.array([self.q_pressure, self.q_pressure, self.q_position, self.q_velocity, self.q_spool])

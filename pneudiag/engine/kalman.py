@@ -12,7 +12,7 @@ from filterpy.kalman import KalmanFilter
 from ..model.actuator import HEALTHY, ActuatorModel
 from .ekf import ekf_run
 from .generator import Block, FilterTuning, measurement_variances, register
-from .lpv import NZ, SENSORS, clamp, discretise, measure, scale_vector
+from .lpv import NZ, SENSORS, clamp, discretise, measure, reversal_variance, scale_vector
 from .ekf import _model
 
 
@@ -110,7 +110,9 @@ class KalmanResidual:
         # filterpy's predict is x = F x + B u: pass the affine step as B u with B = I.
         kf.x = z.reshape(-1, 1)
         kf.predict(u=(z + step - Ad @ z).reshape(-1, 1), B=np.eye(NZ), F=Ad)
+        v0 = z[3]
         z = kf.x[:, 0].copy()
         clamp(z, P)
         kf.x = z.reshape(-1, 1)
+        kf.P[3, 3] += reversal_variance(v0, z[3], P, F, self.dt)
         return out

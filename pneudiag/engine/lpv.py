@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..model.actuator import P_PATM, P_STROKE, P_TAU, raw_acceleration
+from ..model.actuator import F_FRICTION, P_COUL, P_MASS, P_PATM, P_STROKE, P_TAU, P_VEPS, raw_acceleration
 from ..model.linear import jacobian
 
 NZ = 5
@@ -393,6 +393,23 @@ def measure(z, A5, P, F, channel):
     for j in range(A5.shape[1]):
         h[j] = A5[3, j]
     return raw_acceleration(z[0], z[1], z[3], P, F), h
+
+
+@njit(cache=True)
+def reversal_variance(v0, v1, P, F, dt):
+    """Extra velocity variance of a prediction step from v0 to v1 across the Coulomb knee.
+
+    The step linearises the friction F_c tanh(v / v_eps) at v0. Where the velocity passes
+    the knee (|v| ~ v_eps) within the step the real friction leaves that line by
+    r = F_c |tanh(v1/v_eps) - tanh(v0/v_eps) - sech^2(v0/v_eps) (v1 - v0) / v_eps|  (<= 2 F_c),
+    for part of the step: a velocity error of up to r dt / m, uniform over that range, hence
+    (r dt / m)^2 / 3. Zero on the linear stretches (stuck, or sliding well clear of v = 0).
+    """
+    ve = P[P_VEPS]
+    t0 = math.tanh(v0 / ve)
+    r = P[P_COUL] * F[F_FRICTION] * abs(math.tanh(v1 / ve) - t0 - (1.0 - t0 * t0) * (v1 - v0) / ve)
+    e = r * dt / P[P_MASS]
+    return e * e / 3.0
 
 
 @njit(cache=True)
