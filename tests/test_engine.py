@@ -142,6 +142,27 @@ def test_threshold_extrapolation_matches_an_exponential_tail():
     assert len(excursion_peaks(np.array([0, 1, 2, 0, 0, 3, 0.0]))) == 2
 
 
+def test_a_heavy_tail_is_fitted_and_raises_the_threshold_above_the_exponential_one():
+    # Generalised Pareto peaks (shape 0.3, scale 2): the fitted shape comes back, and the
+    # threshold is the GPD return level, far above what an exponential tail would give.
+    from scipy import stats
+
+    from pneudiag.engine.evaluate import tail_fit
+
+    rng = np.random.default_rng(2)
+    peaks = stats.genpareto.rvs(0.3, scale=2.0, size=20_000, random_state=rng)
+    tail = np.sort(peaks)[-1000:]
+    xi, sigma = tail_fit(tail[1:] - tail[0])
+    assert xi == pytest.approx(0.3, abs=0.1)
+    h = calibrate_threshold(peaks, hours=1.0, false_alarm_hours=100.0)
+    exact = stats.genpareto.isf(1.0 / (20_000 * 100), 0.3, scale=2.0)  # passed once per 100 h
+    assert h == pytest.approx(exact, rel=0.35)
+    assert h > 2.0 * 2.0 * math.log(20_000 * 100)  # the exponential of the same scale: 58
+    # Lighter-than-exponential tails are not trusted: the shape is never below 0.
+    assert tail_fit(rng.uniform(0.0, 1.0, 500))[0] == 0.0
+    assert tail_fit(np.full(30, 2.0)) == (0.0, 2.0)  # no spread: exponential of that mean
+
+
 def test_calibration_on_healthy_logs_gives_unit_scales_and_thresholds():
     rig = Rig()
     logs = []

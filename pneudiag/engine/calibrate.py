@@ -3,7 +3,8 @@
 For each residual the healthy mean and standard deviation are learnt (over the samples
 the model is trusted on), then every CUSUM of the normalised residual is run over all the
 healthy data and its threshold set for the asked mean time between false alarms
-(engine.evaluate.calibrate_threshold). The operating hours are the unmasked time.
+(engine.evaluate.calibrate_threshold), the budget shared among the statistics so that the
+actuator as a whole meets it. The operating hours are the unmasked time.
 """
 
 from __future__ import annotations
@@ -57,8 +58,12 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
             g, _ = cusum_run((x[:, j] - n.mean) / n.std, mask, K_MEAN, K_VAR, np.zeros(3))
             for i, kind in enumerate(KINDS):
                 peaks.setdefault((rname, kind), []).append(excursion_peaks(g[:, i]))
+    # The budget is the actuator's: any of its statistics may raise the one false alarm per
+    # false_alarm_hours, so each gets 1 / len(peaks) of it (Bonferroni; they are correlated,
+    # which only makes it conservative).
+    per_statistic_hours = false_alarm_hours * len(peaks)
     for (rname, kind), chunks in peaks.items():
-        h = calibrate_threshold(np.concatenate(chunks), hours, false_alarm_hours)
+        h = calibrate_threshold(np.concatenate(chunks), hours, per_statistic_hours)
         setattr(norms[rname], f"h_{kind}", h)
     if hours < MIN_HOURS_WARNING:
         notes.append(f"only {hours * 60:.0f} min of healthy operation: thresholds for one false alarm per "

@@ -14,10 +14,14 @@ last sample at which that statistic was zero (the CUSUM's change-point estimate)
 
 Thresholds. At 1 kHz one false alarm per 100 h is one in 3.6e8 samples, far beyond what
 textbook settings give, and real residuals are coloured, so i.i.d. formulas do not hold.
-``calibrate_threshold`` therefore works on the healthy data: it collects the peak of every
-excursion of a statistic above zero, fits an exponential tail to the largest peaks (the
-tail a CUSUM's excursion peaks have), and extrapolates to the rate asked for. The
-threshold never goes below 1.25 x the largest peak seen on healthy data.
+``calibrate_threshold`` therefore works on the healthy data (peaks over threshold, Coles
+2001, ch. 4): it collects the peak of every excursion of a statistic above zero, fits a
+generalised Pareto tail to the largest peaks and extrapolates it to the rate asked for.
+The shape is kept in [0, 0.5]: never a lighter tail than the exponential (the tail of an
+i.i.d. CUSUM's peaks), heavier where the data say so (a residual whose model error comes
+in bursts, such as fast transients, has a heavy tail, and an exponential fitted to it
+puts the threshold too low). The threshold never goes below 1.25 x the largest peak
+seen on healthy data.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from scipy import stats
 
 K_MEAN = 0.5  # detects a mean shift of ~1 sigma fastest
 K_VAR = 1.5  # detects a variance ratio of ~2.5 and more
@@ -89,19 +94,35 @@ def excursion_peaks(stat: np.ndarray) -> np.ndarray:
     return np.maximum.reduceat(stat, starts)[: len(ends)] if len(starts) else np.zeros(0)
 
 
+MAX_TAIL_SHAPE = 0.5
+
+
+def tail_fit(exceedances: np.ndarray) -> tuple[float, float]:
+    """(shape xi, scale sigma) of a generalised Pareto fit to exceedances, xi in [0, MAX_TAIL_SHAPE]."""
+    mean = max(float(np.mean(exceedances)), 1e-3)
+    if len(exceedances) < 10 or float(np.ptp(exceedances)) <= 0.0:
+        return 0.0, mean  # too few to tell a shape: exponential
+    xi, _, sigma = stats.genpareto.fit(exceedances, floc=0.0)
+    if not np.isfinite(xi) or xi <= 0.0:
+        return 0.0, mean  # exponential: its maximum-likelihood scale is the mean
+    if xi > MAX_TAIL_SHAPE:
+        _, _, sigma = stats.genpareto.fit(exceedances, f0=MAX_TAIL_SHAPE, floc=0.0)
+        xi = MAX_TAIL_SHAPE
+    return float(xi), max(float(sigma), 1e-3)
+
+
 def calibrate_threshold(peaks: np.ndarray, hours: float, false_alarm_hours: float = DEFAULT_FALSE_ALARM_HOURS) -> float:
     """The threshold giving one false alarm per ``false_alarm_hours`` (see the module docstring)."""
     if hours <= 0 or len(peaks) == 0:
         return MIN_THRESHOLD
     peaks = np.sort(peaks)
-    n_tail = max(20, int(0.05 * len(peaks)))
-    n_tail = min(n_tail, len(peaks))
+    n_tail = min(max(50, int(0.05 * len(peaks))), len(peaks))
     tail = peaks[-n_tail:]
     u = float(tail[0])
-    beta = max(float(np.mean(tail - u)), 1e-3)  # exponential tail, maximum-likelihood scale
-    rate_above_u = n_tail / hours  # excursions per hour that pass u
-    target = 1.0 / false_alarm_hours
-    h = u + beta * math.log(max(rate_above_u / target, 1.0))
+    xi, sigma = tail_fit(tail[1:] - u)
+    # return level: the u + x passed once per false_alarm_hours, given n_tail / hours pass u
+    ratio = max(n_tail / hours * false_alarm_hours, 1.0)
+    h = u + (sigma * math.log(ratio) if xi == 0.0 else sigma / xi * (ratio**xi - 1.0))
     return float(max(h, 1.25 * peaks[-1], MIN_THRESHOLD))
 
 
