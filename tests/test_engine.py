@@ -75,6 +75,24 @@ def test_pressure_bias_is_a_pressure_p_sensor_fault_with_bias_among_the_candidat
         assert f.magnitude == pytest.approx(30.0, rel=0.15)
 
 
+def test_a_stuck_spool_that_stops_the_piston_is_not_an_accelerometer_dropout(diagnoser):
+    # In sine tracking a spool stuck near the null stops the piston: the accelerometer then
+    # reads honest zeros among its noise, which once made this an accelerometer dropout.
+    res, _ = _diagnose(diagnoser, f"valve/valve/stuck@{ONSET}", profile="track-sine", seed=2, duration=14.0)
+    assert res.faults[0].label == "valve/valve/stuck", (res.faults[0].label, res.faults[0].alternatives)
+
+
+@pytest.mark.parametrize("profile", ["track", "track-sine"])
+def test_an_accelerometer_dropout_is_named_and_sized_in_motion_and_at_rest(diagnoser, profile):
+    # Point-to-point moves rest most of the time, where a dropout's zero is the true value:
+    # the dropout rate is measured on the samples far from zero.
+    res, _ = _diagnose(diagnoser, f"sensor/acceleration/dropout:20%@{ONSET}", profile=profile, seed=2, duration=14.0)
+    f = res.faults[0]
+    assert f.label == "sensor/acceleration/dropout", (f.label, f.alternatives)
+    assert f.magnitude == pytest.approx(20.0, abs=5.0)
+    assert ONSET <= f.detected_s <= ONSET + 1.0
+
+
 @pytest.mark.parametrize("profile,seed", [("track", 21), ("track-sine", 22), ("square", 23), ("chirp", 24)])
 def test_healthy_logs_raise_no_alarm(diagnoser, profile, seed):
     res, _ = _diagnose(diagnoser, None, profile=profile, seed=seed, duration=20.0)

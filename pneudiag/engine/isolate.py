@@ -166,6 +166,22 @@ def _signature(rule: FaultRule, w: Window, rules: Rules) -> tuple[float, list[st
     return factor, notes
 
 
+def _zeros_between_far_readings(y: np.ndarray, level: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero readings whose nearest non-zero readings on both sides exceed ``level`` in size,
+    and the samples at such a level (those zeros, and the readings beyond ``level``)."""
+    n = len(y)
+    fin = np.isfinite(y)
+    nonzero = fin & (y != 0.0)
+    i = np.arange(n)
+    prev = np.maximum.accumulate(np.where(nonzero, i, -1))
+    nxt = np.minimum.accumulate(np.where(nonzero, i, n)[::-1])[::-1]
+    vals = np.where(nonzero, np.abs(y), 0.0)
+    far_prev = np.where(prev >= 0, vals[np.clip(prev, 0, n - 1)], 0.0) > level
+    far_next = np.where(nxt < n, vals[np.clip(nxt, 0, n - 1)], 0.0) > level
+    zeros = fin & (y == 0.0) & far_prev & far_next
+    return zeros, zeros | (nonzero & (vals > level))
+
+
 def _signal_test(est: Estimator, rule: FaultRule, w: Window, model: ActuatorModel) -> CandidateFit | None:
     c = est.hyp_index
     y = w.block.Y[:, c].copy()
@@ -206,13 +222,23 @@ def _signal_test(est: Estimator, rule: FaultRule, w: Window, model: ActuatorMode
             impossible = fin & (post < 0.2 * model.p_atm)
             share = float(impossible.sum() / fin.sum())
             plausible = share > 0.02 and impossible.sum() >= 5 and float(np.mean(before < 0.2 * model.p_atm)) < 0.01
+        elif c == 3:
+            # An accelerometer at rest reads zero honestly, and a fault that stops the piston (a
+            # stuck spool) makes it rest: a dropout's zeros break off readings far from zero and
+            # return to them. Rates are over the samples whose level is far from zero.
+            level = 5.0 * math.sqrt(measurement_variances(model)[3])
+            impossible, eligible = _zeros_between_far_readings(post, level)
+            base_zero, base_eligible = _zeros_between_far_readings(before, level)
+            base_share = float(base_zero.sum() / max(base_eligible.sum(), 1))
+            share = float(impossible.sum() / max(eligible.sum(), 1))
+            plausible = share > 0.02 and impossible.sum() >= 5 and share > 2.0 * base_share + 0.02
+            share = max(share - base_share, 0.0)
         else:
             # Zero is an honest reading of a quantised sensor near zero: a dropout is zeros far
             # more often than before the onset, where the model disagrees with them.
             base_share = float(np.mean(before == 0.0)) if len(before) else 0.0
-            impossible = fin & (post == 0.0)
-            if c == 0:  # a position of exactly zero away from the stop is also far from the model
-                impossible &= np.abs(np.nan_to_num(z)) > 3.0
+            # a position of exactly zero away from the stop is also far from the model
+            impossible = fin & (post == 0.0) & (np.abs(np.nan_to_num(z)) > 3.0)
             share = float(impossible.sum() / fin.sum())
             plausible = share > 0.02 and impossible.sum() >= 5 and share > 2.0 * base_share + 0.02
             share = max(share - base_share, 0.0)
