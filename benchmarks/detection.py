@@ -14,7 +14,8 @@ Each log is analysed with the fitted rig (`pneudiag.analysis.Analyzer`, as `anal
 
 Indices (after the DAMADICS actuator benchmark): detection rate (a run is detected when an
 alarm is raised at or after the onset), false detection (an alarm before the onset, or on a
-healthy log; healthy alarms are also counted per hour), detection time (alarm - onset),
+healthy log; healthy alarms are also counted per hour, and how close each rig's healthy logs
+came to an alarm: the largest statistic / threshold), detection time (alarm - onset),
 isolation rates (class, component, kind right among detected faults) and a confusion
 matrix of the reported labels. Results: DIR/detection.json and DIR/detection.md (the
 tables copied into BENCHMARKS.md).
@@ -134,12 +135,17 @@ def _run(task):
     """Simulate one log and analyse it; returns the facts the indices need."""
     kind, rig_name, true_rig, fitted, cfg, fault = task
     log, _ = simulate(true_rig, cfg)
-    analyzer = Analyzer(fitted, load_rules(), keep_traces=False)
+    analyzer = Analyzer(fitted, load_rules(), keep_traces=kind == "healthy")
     t0 = time.perf_counter()
     res = list(analyzer.analyze_log(log, "bench"))[0]
     elapsed = time.perf_counter() - t0
     out = {"kind": kind, "rig": rig_name, "profile": cfg.profile, "seed": cfg.seed, "status": res.status,
            "duration_s": res.duration_s, "masked": res.masked_fraction, "analysis_s": elapsed, "error": res.error}
+    if res.traces is not None:
+        # How close the healthy log came to an alarm: the largest statistic / threshold.
+        tr = res.traces
+        ratio, stat = max((float(np.max(v)) / tr.thresholds[k], k) for k, v in tr.statistics.items())
+        out.update(peak_ratio=ratio, peak_statistic=stat)
     if fault is not None:
         out.update(truth=f"{fault.cls}/{fault.component}/{fault.kind}", size_si=fault.size_si, onset_s=fault.onset_s)
     if res.faults:
@@ -222,8 +228,13 @@ def indices(rows: list[dict]) -> dict:
     for truth in {r["truth"] for r in rows if "truth" in r}:
         ok = [v["scale"] for v in table.values() if v["truth"] == truth and v["detection_rate"] >= 0.9]
         smallest[truth] = min(ok) if ok else None
+    closest = {}
+    for r in healthy:
+        if "peak_ratio" in r and r["peak_ratio"] > closest.get(r["rig"], {}).get("ratio", -1.0):
+            closest[r["rig"]] = {"ratio": r["peak_ratio"], "statistic": r["peak_statistic"], "seed": r["seed"]}
     return {
         "target_faults": _subset([r for r in nominal if r["truth"] in TARGET_FAULTS]),
+        "healthy_closest_approach": closest,
         "healthy_hours": hours, "healthy_logs": len(healthy), "healthy_false_alarms": false_alarms,
         "false_alarms_per_100h": false_alarms / hours * 100 if hours else None,
         "nominal_detection_rate": len(det_nom) / len(nominal) if nominal else None,
@@ -243,7 +254,10 @@ def markdown(ix: dict, fits: dict, args, elapsed: float) -> str:
              f"--healthy-hours {args.healthy_hours:g}`; {elapsed / 60:.0f} min on {os.cpu_count()} cores ({cpu}), "
              f"Python {platform.python_version()}.", "",
              f"- healthy: {ix['healthy_hours']:.1f} h of operation (unmasked) in {ix['healthy_logs']} logs, "
-             f"**{ix['healthy_false_alarms']} false alarms** ({ix['false_alarms_per_100h'] or 0:.2f} per 100 h)",
+             f"**{ix['healthy_false_alarms']} false alarms** ({ix['false_alarms_per_100h'] or 0:.2f} per 100 h); "
+             "closest approach of a healthy statistic to its threshold, per rig: "
+             + (", ".join(f"{rig} {c['ratio']:.2f} ({c['statistic']}, seed {c['seed']})"
+                          for rig, c in ix.get("healthy_closest_approach", {}).items()) or "not recorded"),
              f"- nominal faults: detected **{pct(ix['nominal_detection_rate'])}**, median delay "
              f"**{ix['nominal_median_delay_s'] if ix['nominal_median_delay_s'] is None else round(ix['nominal_median_delay_s'], 3)} s**; "
              f"of the detected: class right {pct(ix['nominal_class_rate'])}, component right "
