@@ -27,11 +27,12 @@ class FilterTuning:
     Values from the healthy residuals of the seed rig; a calibration stores the ones it
     was made with.
 
-    q_velocity is kept small: through the friction's slope (F_c / v_eps, ~800 N s/m at
-    v = 0) velocity variance becomes predicted acceleration variance, so a large value makes
-    the acceleration residual ~20x too quiet whenever the piston sticks and the CUSUMs
-    see a residual whose scale changes with the regime. The steps across the Coulomb knee,
-    where the linearisation does fail, get their own variance (lpv.reversal_variance).
+    q_velocity is kept small: through the friction's slope at v = 0 (F_c / v_eps, 1600 N s/m
+    on the seed rig) velocity variance becomes predicted acceleration variance, so 4e-3
+    made the acceleration residual ~25x quieter at rest than in motion, and the CUSUMs saw
+    a scale that changed with the regime (benchmarks/residual_scale.py). The steps across
+    the Coulomb knee, where the linearisation does fail, get their own variance
+    (lpv.reversal_variance).
     """
 
     q_pressure: float = 1e7
