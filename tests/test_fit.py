@@ -248,3 +248,18 @@ def test_cli_start_rig_and_calibration_hook(log_files, tmp_path):
     else:
         assert rig.calibration and math.isfinite(rig.calibration.get("healthy_hours", math.nan))
     assert np.isclose(rig.valve.null_V, 5.1, atol=0.01)
+
+
+def test_cli_false_alarm_hours_sets_the_calibration_target(log_files, tmp_path):
+    # A rarer false alarm asks for higher thresholds on every statistic; the target is stored.
+    thresholds = {}
+    for hours in (1.0, 10_000.0):
+        out = tmp_path / f"fa{hours:g}.toml"
+        res = _run("fit", log_files["track.csv"], "-o", out, "--false-alarm-hours", hours, "--only", "valve.null_V")
+        assert res.exit_code == 0, res.stderr
+        cal = load_rig(out).calibration
+        assert cal["false_alarm_hours"] == hours
+        thresholds[hours] = {(name, k): v for name, r in cal["residuals"].items() for k, v in r.items() if k.startswith("h_")}
+    assert all(thresholds[10_000.0][key] >= thresholds[1.0][key] for key in thresholds[1.0])
+    assert sum(thresholds[10_000.0][key] > thresholds[1.0][key] for key in thresholds[1.0]) >= 6
+    assert _run("fit", log_files["track.csv"], "-o", tmp_path / "x.toml", "--false-alarm-hours", 0).exit_code == 2

@@ -33,7 +33,7 @@ def _parse_only(only: Optional[str]) -> Optional[set[str]]:
     return keys
 
 
-def add_calibration(rig, logs, notes: list[str]):
+def add_calibration(rig, logs, notes: list[str], false_alarm_hours: float = 100.0):
     """THE HOOK for the diagnosis engine: detection thresholds learnt on the same healthy
     logs, written into ``rig.calibration``. Runs only where the engine is built.
 
@@ -51,7 +51,8 @@ def add_calibration(rig, logs, notes: list[str]):
         return rig
     with err_console.status("calibrating detection thresholds on the healthy logs"):
         # The fitted rig has the identified null; the logs' metadata null is not used here.
-        cal, cal_notes = calibrate([(name, act, None) for name, act, _ in logs], rig, source="pneudiag fit")
+        cal, cal_notes = calibrate([(name, act, None) for name, act, _ in logs], rig, source="pneudiag fit",
+                                   false_alarm_hours=false_alarm_hours)
     notes.extend(cal_notes)
     return rig.with_(calibration=cal.to_dict())
 
@@ -144,7 +145,8 @@ def _finite_or_null(obj):
         "Exit 0: written from every log; 3: written, but some log could not be used; 2: nothing usable.\n\n"
         "Examples:\n\n"
         "  pneudiag fit healthy_track.csv healthy_chirp.csv -o myrig.toml\n\n"
-        "  pneudiag fit run.csv -o myrig.toml --rig datasheet.toml --only valve.null_V,load.moving_mass_kg"
+        "  pneudiag fit run.csv -o myrig.toml --rig datasheet.toml --only valve.null_V,load.moving_mass_kg\n\n"
+        "  pneudiag fit shift1.parquet shift2.parquet -o myrig.toml --false-alarm-hours 1000"
     ),
 )
 @guarded
@@ -159,6 +161,9 @@ def fit_command(
     actuator: Optional[str] = typer.Option(None, "--actuator", help="Actuator of multi-actuator logs (default: all, "
                                            "pooled into one rig)."),
     no_calibrate: bool = typer.Option(False, "--no-calibrate", help="Identify the parameters only; write no detection thresholds."),
+    false_alarm_hours: float = typer.Option(100.0, "--false-alarm-hours", min=0.01,
+                                            help="Hours of operation per false alarm the thresholds are calibrated for "
+                                            "(one actuator, all its tests together)."),
     fmt: str = typer.Option("text", "--format", help="text or json."),
     map_: Optional[list[str]] = MAP_OPTION,
     delimiter: Optional[str] = DELIMITER_OPTION,
@@ -220,7 +225,7 @@ def fit_command(
                                                f"{', '.join(Path(n).name for n in result.logs_used)}").strip(" —"))
     if not no_calibrate:
         used = [p for p in pairs if p[0] in result.logs_used]
-        fitted_rig = add_calibration(fitted_rig, used, result.notes)
+        fitted_rig = add_calibration(fitted_rig, used, result.notes, false_alarm_hours)
     result.rig = fitted_rig
     save_rig(fitted_rig, output)
     if fmt == "json":
