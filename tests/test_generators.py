@@ -61,8 +61,9 @@ def test_registry_has_every_generator():
 # -- conformance ------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def gappy(model, rig):
-    """1.6 s of closed-loop motion with a NaN stretch on one channel, a NaN row and a masked stretch."""
-    prep = _prepared(model, rig, 1.6, seed=3)
+    """3 s of closed-loop motion (fast moves among them) with a NaN stretch on one channel, a NaN
+    row and a masked stretch."""
+    prep = _prepared(model, rig, 3.0, seed=3)
     b = prep.block
     assert not b.mask[600:].any()  # (prepare masks the start-up only)
     Y, mask = b.Y.copy(), b.mask.copy()
@@ -206,3 +207,22 @@ def test_reversal_variance_is_the_friction_linearisation_error_across_the_knee(m
     assert reversal_variance(0.05 * ve, -0.05 * ve, P, F, dt) < 1e-4 * bound
     assert reversal_variance(40 * ve, 30 * ve, P, F, dt) < 1e-8 * bound
     assert reversal_variance(0.1, 0.1, P, F, dt) == 0.0
+
+
+def test_a_fast_transient_is_predicted_in_relinearised_pieces():
+    from pneudiag.engine.lpv import MAX_SUBSTEPS, SUBSTEP_PRESSURE_PA, SUBSTEP_SPOOL, SUBSTEP_VELOCITY_M_PER_S, substeps
+
+    assert substeps(0.5 * SUBSTEP_PRESSURE_PA, -0.5 * SUBSTEP_PRESSURE_PA, 0.5 * SUBSTEP_VELOCITY_M_PER_S, 0.0) == 1
+    assert substeps(-2.5 * SUBSTEP_PRESSURE_PA, 0.0, 0.0, 0.0) == 3  # the largest ratio, rounded up
+    assert substeps(0.0, 0.0, 1.5 * SUBSTEP_VELOCITY_M_PER_S, 0.0) == 2
+    assert substeps(0.0, 0.0, 0.0, 100 * SUBSTEP_SPOOL) == MAX_SUBSTEPS  # capped
+
+
+def test_the_run_equals_step_block_has_cut_samples(model, gappy):
+    # test_run_equals_step covers the re-linearised pieces only if its block has any.
+    from pneudiag.engine.lpv import substeps
+
+    gen = REGISTRY["kalman"](model, gappy.dt, gappy.block.present)
+    dz = np.diff(gen.run_full(gappy.block)[4], axis=0)
+    n = np.array([substeps(d[0], d[1], d[3], d[4]) for d in dz])
+    assert (n > 1).sum() >= 20

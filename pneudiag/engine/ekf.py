@@ -3,7 +3,9 @@
 Per sample k, with prior z-, P-:
   update   e = y - h(z-),  S = H P- H' + R,  K = P- H' S^-1,  z+ = z- + K e,
            P+ = (I - K H) P-   (for the optimal gain equal to filterpy's Joseph form)
-  predict  z-[k+1] = z+ + Phi1 f(z+, u[k]) dt,   P-[k+1] = Ad P+ Ad' + Q dt
+  predict  z-[k+1] = z+ + Phi1 f(z+, u[k]) dt,   P-[k+1] = Ad (P+ + Q dt/2) Ad' + Q dt/2
+           (+ the Coulomb knee's variance, lpv.reversal_variance); a fast transient is
+           predicted in up to lpv.MAX_SUBSTEPS re-linearised pieces (lpv.substeps)
 R is diagonal, so the update is done one channel at a time: the same posterior as the
 matrix form, and the normalised innovation squared and the log-likelihood fall out of the
 whitened sequential innovations. The innovation e itself is the matrix form's, from the
@@ -34,7 +36,7 @@ from numba import njit
 
 from ..model.actuator import F_FRICTION, F_GAIN, P_AREA_N, P_AREA_P, P_COUL, P_MASS, P_TAU, P_VEPS, P_VISC
 from ..model.linear import force_balance, jacobian
-from .lpv import NZ, clamp, continuous, discretise_ws, expm_phi_apply5, reversal_variance
+from .lpv import NZ, clamp, continuous, discretise_ws, expm_phi_apply5, reversal_variance, substeps
 
 HYP_NONE, HYP_PLANT, HYP_NULL, HYP_BIAS, HYP_DRIFT, HYP_GAIN = range(6)
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -186,7 +188,11 @@ def _sequential_update(k, z, zp, Pk, hs, hidx, hcnt, innov, r, nis, loglik, ph, 
 
 @njit(cache=True)
 def _propagate(Pk, Ad, q, dt, tmp, nz):
-    """P = Ad P Ad' + Q dt (P symmetric)."""
+    """P = Ad (P + Q dt/2) Ad' + Q dt/2 (P symmetric): the trapezoidal rule for the process
+    noise a sample adds. The plain Ad P Ad' + Q dt adds it all at the end of the step, which
+    overstates the variance of a mode faster than the sample (the stuck piston's velocity)."""
+    for i in range(nz):
+        Pk[i, i] += 0.5 * q[i] * dt
     for i in range(nz):
         for j in range(nz):
             acc = 0.0
@@ -200,7 +206,7 @@ def _propagate(Pk, Ad, q, dt, tmp, nz):
                 acc += tmp[i, m] * Ad[j, m]
             Pk[i, j] = acc
             Pk[j, i] = acc
-        Pk[i, i] += q[i] * dt
+        Pk[i, i] += 0.5 * q[i] * dt
 
 
 @njit(cache=True)
@@ -262,14 +268,20 @@ def _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_in
                 svar[k, c] = s_ii
             _sequential_update(k, z, zp, Pk, hs, hidx, hcnt, innov, r, nis, loglik, ph, nz)
         clamp(z, P)
-        v0 = z[3]
         _model_into(z, u_open[k], P, F0, hyp_kind, hyp_index, half_range, A, f, F, Fp, A4, dfds, f4, A5, f5)
         discretise_ws(A, f, dt, scale, Ad, step, M, E, X, X2, X3, X4, B, tmp, g, gx, g2, g3, g4, b, t)
-        for i in range(nz):
-            z[i] += step[i]
-        clamp(z, P)
-        _propagate(Pk, Ad, q, dt, tmp, nz)
-        Pk[3, 3] += reversal_variance(v0, z[3], P, F, dt)
+        n_sub = substeps(step[0], step[1], step[3], step[4])
+        h = dt / n_sub
+        for sub in range(n_sub):
+            if n_sub > 1:  # re-linearised over each piece (the probe was over the whole sample)
+                _model_into(z, u_open[k], P, F0, hyp_kind, hyp_index, half_range, A, f, F, Fp, A4, dfds, f4, A5, f5)
+                discretise_ws(A, f, h, scale, Ad, step, M, E, X, X2, X3, X4, B, tmp, g, gx, g2, g3, g4, b, t)
+            v0 = z[3]
+            for i in range(nz):
+                z[i] += step[i]
+            clamp(z, P)
+            _propagate(Pk, Ad, q, h, tmp, nz)
+            Pk[3, 3] += reversal_variance(v0, z[3], P, F, h)
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
@@ -360,42 +372,56 @@ def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis
                         Pk[i, j] -= ki * ph[j]
                         Pk[j, i] = Pk[i, j]
         clamp(z, P)
-        v0 = z[3]
-        # Predict: re-linearise at the posterior, discretise, propagate.
-        # (lpv.continuous written out: M = A dt and g = f in scaled units straight from the Jacobian)
-        jacobian(z[0], z[1], z[2], z[3], z[4], P, F0, True, A4, dfds, f4)
-        for i in range(4):
-            for j in range(4):
-                M[i, j] = A4[i, j] * R[i, j]
-            M[i, 4] = dfds[i] * R[i, 4]
-            M[4, i] = 0.0
-            g[i] = f4[i] / scale[i]
-        if np.isfinite(u_open[k]):
-            M[4, 4] = -1.0 / P[P_TAU] * R[4, 4]
-            g[4] = (u_open[k] - z[4]) / P[P_TAU] / scale[4]
-        else:  # no command: the opening is a random walk (lpv.continuous)
-            M[4, 4] = 0.0
-            g[4] = 0.0
-        expm_phi_apply5(M, E, g, X, X2, X3, X4, B, gx, g2, g3, g4, b)
-        for i in range(NZ):
-            z[i] += g[i] * scale[i] * dt
-        clamp(z, P)
-        for i in range(NZ):
-            for j in range(NZ):
-                Ad[i, j] = E[i, j] * Ri[i, j]
-        _propagate5(Pk, Ad, q, dt, tmp)
-        Pk[3, 3] += reversal_variance(v0, z[3], P, F0, dt)
+        # Predict: re-linearise at the posterior, discretise, propagate; a fast transient in
+        # up to MAX_SUBSTEPS re-linearised pieces (lpv.substeps).
+        _step5(z, u_open[k], P, F0, R, 1.0, scale, A4, dfds, f4, M, E, g, X, X2, X3, X4, B, gx, g2, g3, g4, b)
+        n_sub = substeps(g[0] * scale[0] * dt, g[1] * scale[1] * dt, g[3] * scale[3] * dt, g[4] * scale[4] * dt)
+        h = dt / n_sub
+        for sub in range(n_sub):
+            if n_sub > 1:
+                _step5(z, u_open[k], P, F0, R, 1.0 / n_sub, scale, A4, dfds, f4, M, E, g, X, X2, X3, X4, B, gx, g2,
+                       g3, g4, b)
+            v0 = z[3]
+            for i in range(NZ):
+                z[i] += g[i] * scale[i] * h
+            clamp(z, P)
+            for i in range(NZ):
+                for j in range(NZ):
+                    Ad[i, j] = E[i, j] * Ri[i, j]
+            _propagate5(Pk, Ad, q, h, tmp)
+            Pk[3, 3] += reversal_variance(v0, z[3], P, F0, h)
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+def _step5(z, u, P, F0, R, frac, scale, A4, dfds, f4, M, E, g, X, X2, X3, X4, B, gx, g2, g3, g4, b):
+    """The five-state model linearised at z over frac * dt: E = exp(M), and g the scaled mean
+    step per unit time (z += g * scale * frac * dt). lpv.continuous and lpv.discretise written
+    out: M = A dt and g = f in scaled units straight from the Jacobian (R holds s_j / s_i dt)."""
+    jacobian(z[0], z[1], z[2], z[3], z[4], P, F0, True, A4, dfds, f4)
+    for i in range(4):
+        for j in range(4):
+            M[i, j] = A4[i, j] * R[i, j] * frac
+        M[i, 4] = dfds[i] * R[i, 4] * frac
+        M[4, i] = 0.0
+        g[i] = f4[i] / scale[i]
+    if np.isfinite(u):
+        M[4, 4] = -1.0 / P[P_TAU] * R[4, 4] * frac
+        g[4] = (u - z[4]) / P[P_TAU] / scale[4]
+    else:  # no command: the opening is a random walk (lpv.continuous)
+        M[4, 4] = 0.0
+        g[4] = 0.0
+    expm_phi_apply5(M, E, g, X, X2, X3, X4, B, gx, g2, g3, g4, b)
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _propagate5(Pk, Ad, q, dt, tmp):
     """`_propagate` for five states: Ad's spool row is (0, 0, 0, 0, a44), and the symmetric P
     is read into locals once (the stores to tmp and P then cannot make the compiler reload it)."""
-    p00, p01, p02, p03, p04 = Pk[0, 0], Pk[0, 1], Pk[0, 2], Pk[0, 3], Pk[0, 4]
-    p11, p12, p13, p14 = Pk[1, 1], Pk[1, 2], Pk[1, 3], Pk[1, 4]
-    p22, p23, p24 = Pk[2, 2], Pk[2, 3], Pk[2, 4]
-    p33, p34 = Pk[3, 3], Pk[3, 4]
-    p44 = Pk[4, 4]
+    p00, p01, p02, p03, p04 = Pk[0, 0] + 0.5 * q[0] * dt, Pk[0, 1], Pk[0, 2], Pk[0, 3], Pk[0, 4]
+    p11, p12, p13, p14 = Pk[1, 1] + 0.5 * q[1] * dt, Pk[1, 2], Pk[1, 3], Pk[1, 4]
+    p22, p23, p24 = Pk[2, 2] + 0.5 * q[2] * dt, Pk[2, 3], Pk[2, 4]
+    p33, p34 = Pk[3, 3] + 0.5 * q[3] * dt, Pk[3, 4]
+    p44 = Pk[4, 4] + 0.5 * q[4] * dt
     for i in range(4):  # tmp = Ad P, rows 0..3 (row 4 is a44 P[4])
         a0, a1, a2, a3, a4 = Ad[i, 0], Ad[i, 1], Ad[i, 2], Ad[i, 3], Ad[i, 4]
         tmp[i, 0] = a0 * p00 + a1 * p01 + a2 * p02 + a3 * p03 + a4 * p04
@@ -415,7 +441,7 @@ def _propagate5(Pk, Ad, q, dt, tmp):
         Pk[4, i] = acc
     Pk[4, 4] = a44 * p44 * a44
     for i in range(NZ):
-        Pk[i, i] += q[i] * dt
+        Pk[i, i] += 0.5 * q[i] * dt
 
 
 @njit(cache=True)

@@ -12,7 +12,7 @@ from filterpy.kalman import KalmanFilter
 from ..model.actuator import HEALTHY, ActuatorModel
 from .ekf import ekf_run
 from .generator import Block, FilterTuning, measurement_variances, register
-from .lpv import NZ, SENSORS, clamp, discretise, measure, reversal_variance, scale_vector
+from .lpv import NZ, SENSORS, clamp, discretise, measure, reversal_variance, scale_vector, substeps
 from .ekf import _model
 
 
@@ -107,12 +107,21 @@ class KalmanResidual:
         _model(z, u_open, P, F, 0, -1, self.model.half_range_v, A, f, A4, dfds, f4, A5, f5)
         Ad, step = np.empty((NZ, NZ)), np.empty(NZ)
         discretise(A, f, self.dt, self.scale, Ad, step)
-        # filterpy's predict is x = F x + B u: pass the affine step as B u with B = I.
-        kf.x = z.reshape(-1, 1)
-        kf.predict(u=(z + step - Ad @ z).reshape(-1, 1), B=np.eye(NZ), F=Ad)
-        v0 = z[3]
-        z = kf.x[:, 0].copy()
-        clamp(z, P)
-        kf.x = z.reshape(-1, 1)
-        kf.P[3, 3] += reversal_variance(v0, z[3], P, F, self.dt)
+        n_sub = substeps(step[0], step[1], step[3], step[4])  # a fast transient: re-linearised pieces
+        h = self.dt / n_sub
+        half_q = np.diag(0.5 * self.q * h)
+        for _ in range(n_sub):
+            if n_sub > 1:
+                _model(z, u_open, P, F, 0, -1, self.model.half_range_v, A, f, A4, dfds, f4, A5, f5)
+                discretise(A, f, h, self.scale, Ad, step)
+            # filterpy's predict is x = F x + B u: pass the affine step as B u with B = I; the
+            # process noise by the trapezoidal rule, Ad (P + Q h/2) Ad' + Q h/2 (ekf._propagate).
+            kf.x = z.reshape(-1, 1)
+            kf.P = kf.P + half_q
+            kf.predict(u=(z + step - Ad @ z).reshape(-1, 1), B=np.eye(NZ), F=Ad, Q=half_q)
+            v0 = z[3]
+            z = kf.x[:, 0].copy()
+            clamp(z, P)
+            kf.x = z.reshape(-1, 1)
+            kf.P[3, 3] += reversal_variance(v0, z[3], P, F, h)
         return out

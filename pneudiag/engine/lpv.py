@@ -395,6 +395,29 @@ def measure(z, A5, P, F, channel):
     return raw_acceleration(z[0], z[1], z[3], P, F), h
 
 
+# A step is re-linearised in up to MAX_SUBSTEPS pieces when, linearised once, it moves a
+# pressure by more than SUBSTEP_PRESSURE_PA, the piston's speed by more than
+# SUBSTEP_VELOCITY_M_PER_S or the spool by more than SUBSTEP_SPOOL: in a fast transient the
+# flows and the friction change within the sample and one linearisation misses it. A few
+# per cent of a closed-loop log's samples are cut; with it (and the trapezoidal process
+# noise of ekf._propagate) the detection benchmark's closest healthy approach to a
+# threshold fell from 0.94 to 0.86 (BENCHMARKS.md).
+SUBSTEP_PRESSURE_PA = 5e3
+SUBSTEP_VELOCITY_M_PER_S = 5e-3
+SUBSTEP_SPOOL = 0.02
+MAX_SUBSTEPS = 4
+
+
+@njit(cache=True)
+def substeps(dp_p, dp_n, dv, ds):
+    """How many pieces a step that changes the state by (dp_p, dp_n, ., dv, ds) is cut into."""
+    r = max(abs(dp_p) / SUBSTEP_PRESSURE_PA, abs(dp_n) / SUBSTEP_PRESSURE_PA,
+            abs(dv) / SUBSTEP_VELOCITY_M_PER_S, abs(ds) / SUBSTEP_SPOOL)
+    if r <= 1.0:
+        return 1
+    return min(int(math.ceil(r)), MAX_SUBSTEPS)
+
+
 @njit(cache=True)
 def reversal_variance(v0, v1, P, F, dt):
     """Extra velocity variance of a prediction step from v0 to v1 across the Coulomb knee.
