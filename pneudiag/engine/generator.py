@@ -29,7 +29,7 @@ class FilterTuning:
 
     q_velocity is kept small: through the friction's slope at v = 0 (F_c / v_eps, 1600 N s/m
     on the seed rig) velocity variance becomes predicted acceleration variance, so 4e-3
-    made the acceleration residual ~25x quieter at rest than in motion, and the CUSUMs saw
+    made the acceleration residual ~16x quieter at rest than in motion, and the CUSUMs saw
     a scale that changed with the regime (benchmarks/residual_scale.py). The steps across
     the Coulomb knee, where the linearisation does fail, get their own variance
     (lpv.reversal_variance).
