@@ -1,6 +1,7 @@
 """Detection quality on simulated suites that pneudiag was not tuned on.
 
     python benchmarks/detection.py [--quick] [--workers 2] [--healthy-hours 10] [--out DIR]
+                                   [--q-velocity-isolation Q]
 
 For each of three rigs that differ in bore, stroke, moving mass, supply and valve size:
   1. healthy training logs (their own seeds) are fitted as a user would: `identify` (the
@@ -38,6 +39,7 @@ import numpy as np
 
 from pneudiag.analysis import Analyzer
 from pneudiag.engine.calibrate import calibrate
+from pneudiag.engine.generator import FilterTuning
 from pneudiag.engine.rules import load_rules
 from pneudiag.fit.identify import identify
 from pneudiag.model.params import Cylinder, Load, Rig, Supply, Valve
@@ -112,14 +114,14 @@ def user_start(true_rig: Rig) -> Rig:
     return replace(base, name=f"start-{true_rig.name}", cylinder=cyl, supply=true_rig.supply)
 
 
-def fit_rig(true_rig: Rig, n_logs: int, length_s: float) -> tuple[Rig, dict]:
+def fit_rig(true_rig: Rig, n_logs: int, length_s: float, tuning: FilterTuning | None = None) -> tuple[Rig, dict]:
     """What a user does: fit the built-in rig to healthy logs of their machine, then calibrate."""
     logs = []
     for i in range(n_logs):
         log, _ = simulate(true_rig, healthy_config(i, length_s, seed=50_000 + 100 * i))
         logs.append((f"train{i}", log.actuator()))
     fit = identify(logs, user_start(true_rig), skip_unusable=True)
-    cal, _ = calibrate([(n, a, None) for n, a in logs], fit.rig, source="benchmark fit")
+    cal, _ = calibrate([(n, a, None) for n, a in logs], fit.rig, source="benchmark fit", tuning=tuning)
     fitted = replace(fit.rig, name=f"fitted-{true_rig.name}", calibration=cal.to_dict())
     summary = {p.key: {"true": _rig_value(true_rig, p.key), "fitted": p.value, "identified": p.identified}
                for p in fit.parameters}
@@ -250,8 +252,9 @@ def indices(rows: list[dict]) -> dict:
 def markdown(ix: dict, fits: dict, args, elapsed: float) -> str:
     cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), "?")
     pct = lambda v: "–" if v is None else f"{100 * v:.0f} %"  # noqa: E731
+    iso = f" --q-velocity-isolation {args.q_velocity_isolation:g}" if getattr(args, "q_velocity_isolation", None) else ""
     lines = [f"Command: `python benchmarks/detection.py{' --quick' if args.quick else ''} --workers {args.workers} "
-             f"--healthy-hours {args.healthy_hours:g}`; {elapsed / 60:.0f} min on {os.cpu_count()} cores ({cpu}), "
+             f"--healthy-hours {args.healthy_hours:g}{iso}`; {elapsed / 60:.0f} min on {os.cpu_count()} cores ({cpu}), "
              f"Python {platform.python_version()}.", "",
              f"- healthy: {ix['healthy_hours']:.1f} h of operation (unmasked) in {ix['healthy_logs']} logs, "
              f"**{ix['healthy_false_alarms']} false alarms** ({ix['false_alarms_per_100h'] or 0:.2f} per 100 h); "
@@ -296,6 +299,9 @@ def main() -> None:
     ap.add_argument("--healthy-hours", type=float, default=10.0)
     ap.add_argument("--train-logs", type=int, default=15, help="healthy 120 s logs per rig for fit (30 min)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    ap.add_argument("--q-velocity-isolation", type=float,
+                    help="velocity process noise of the isolation filters, (m/s)^2/s (default: FilterTuning's); "
+                    "1e-5, detection's value, shows what the separate value buys")
     ap.add_argument("--from-json", type=Path, help="re-render DIR/detection.md from a saved detection.json")
     args = ap.parse_args()
     if args.from_json:
@@ -303,10 +309,11 @@ def main() -> None:
         print(markdown(indices(saved["rows"]), saved["fits"], args, saved.get("elapsed_s", float("nan"))))
         return
     t0 = time.time()
+    tuning = None if args.q_velocity_isolation is None else FilterTuning(q_velocity_isolation=args.q_velocity_isolation)
     fitted, fits = {}, {}
     for name, rig in rigs().items():
         print(f"fitting rig {name}", file=sys.stderr)
-        fitted[name], fits[name] = fit_rig(rig, args.train_logs, 120.0)
+        fitted[name], fits[name] = fit_rig(rig, args.train_logs, 120.0, tuning)
     tasks = build_tasks(args, fitted)
     print(f"{len(tasks)} logs to simulate and analyse", file=sys.stderr)
     rows = []

@@ -259,6 +259,7 @@ def test_cli_false_alarm_hours_sets_the_calibration_target(log_files, tmp_path):
         assert res.exit_code == 0, res.stderr
         cal = load_rig(out).calibration
         assert cal["false_alarm_hours"] == hours
+        assert f"one false alarm per {hours:g} h" in " ".join(res.stdout.split())  # told what was asked for
         thresholds[hours] = {(name, k): v for name, r in cal["residuals"].items() for k, v in r.items() if k.startswith("h_")}
     assert all(thresholds[10_000.0][key] >= thresholds[1.0][key] for key in thresholds[1.0])
     assert sum(thresholds[10_000.0][key] > thresholds[1.0][key] for key in thresholds[1.0]) >= 6

@@ -34,25 +34,18 @@ def _parse_only(only: Optional[str]) -> Optional[set[str]]:
 
 
 def add_calibration(rig, logs, notes: list[str], false_alarm_hours: float = 100.0):
-    """THE HOOK for the diagnosis engine: detection thresholds learnt on the same healthy
-    logs, written into ``rig.calibration``. Runs only where the engine is built.
+    """Detection thresholds learnt on the same healthy logs, written into ``rig.calibration``.
 
-    ``logs`` are (name, ActuatorLog, valve null from the log's metadata or None) triples;
-    ``pneudiag.engine.calibrate.calibrate(logs, rig)`` returns (Calibration, notes).
+    ``logs`` are (name, ActuatorLog, valve null from the log's metadata or None) triples.
     """
-    try:
-        from ..engine.calibrate import calibrate
-    except ImportError as exc:
-        if exc.name not in ("pneudiag.engine.calibrate", "pneudiag.engine"):
-            raise  # the engine is there but broken: a bug to see, not a module to skip
-        calibrate = None
-    if calibrate is None:
-        notes.append("detection thresholds not calibrated: the diagnosis engine is not built in this version")
-        return rig
+    from ..engine.calibrate import calibrate
+
     with err_console.status("calibrating detection thresholds on the healthy logs"):
         # The fitted rig has the identified null; the logs' metadata null is not used here.
         cal, cal_notes = calibrate([(name, act, None) for name, act, _ in logs], rig, source="pneudiag fit",
                                    false_alarm_hours=false_alarm_hours)
+    notes.append(f"detection thresholds calibrated on {cal.healthy_hours * 60:.0f} min of healthy operation for one "
+                 f"false alarm per {false_alarm_hours:g} h")
     notes.extend(cal_notes)
     return rig.with_(calibration=cal.to_dict())
 
@@ -139,7 +132,8 @@ def _finite_or_null(obj):
         "Identified: the valve's gain (K of eq. 15), null and underlap leak, viscous and Coulomb friction, the moving mass, both "
         "chambers' dead volumes and the sensors' noise levels (and the supply pressure if logged). "
         "A parameter the logs do not excite is refused and kept from the start rig, with the reason. "
-        "Then detection thresholds are calibrated on the same logs where the diagnosis engine is built.\n\n"
+        "Then detection thresholds are calibrated on the same logs, for one false alarm per --false-alarm-hours of "
+        "operation.\n\n"
         "Use logs with motion over most of the stroke in both directions, the valve opened well off "
         "its null, and some dwells at rest (closed-loop point-to-point moves, a chirp).\n\n"
         "Exit 0: written from every log; 3: written, but some log could not be used; 2: nothing usable.\n\n"

@@ -36,7 +36,7 @@ from numba import njit
 
 from ..model.actuator import F_FRICTION, F_GAIN, P_AREA_N, P_AREA_P, P_COUL, P_MASS, P_TAU, P_VEPS, P_VISC
 from ..model.linear import force_balance, jacobian
-from .lpv import NZ, clamp, continuous, discretise_ws, expm_phi_apply5, reversal_variance, substeps
+from .lpv import NZ, _matmul, clamp, continuous, discretise_ws, expm_phi_apply5, reversal_variance, substeps
 
 HYP_NONE, HYP_PLANT, HYP_NULL, HYP_BIAS, HYP_DRIFT, HYP_GAIN = range(6)
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -193,12 +193,7 @@ def _propagate(Pk, Ad, q, dt, tmp, nz):
     overstates the variance of a mode faster than the sample (the stuck piston's velocity)."""
     for i in range(nz):
         Pk[i, i] += 0.5 * q[i] * dt
-    for i in range(nz):
-        for j in range(nz):
-            acc = 0.0
-            for m in range(nz):
-                acc += Ad[i, m] * Pk[m, j]
-            tmp[i, j] = acc
+    _matmul(Ad, Pk, tmp)
     for i in range(nz):
         for j in range(i, nz):
             acc = 0.0

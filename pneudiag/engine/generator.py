@@ -47,7 +47,7 @@ class FilterTuning:
 
     def for_isolation(self) -> "FilterTuning":
         """The tuning of the isolation filters, observer bank and parity residuals."""
-        return replace(self, q_velocity=max(self.q_velocity, self.q_velocity_isolation))
+        return replace(self, q_velocity=self.q_velocity_isolation)
 
     def vector(self) -> np.ndarray:
         return np.array([self.q_pressure, self.q_pressure, self.q_position, self.q_velocity, self.q_spool])

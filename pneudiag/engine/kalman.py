@@ -12,7 +12,7 @@ from filterpy.kalman import KalmanFilter
 from ..model.actuator import HEALTHY, ActuatorModel
 from .ekf import ekf_run
 from .generator import Block, FilterTuning, measurement_variances, register
-from .lpv import NZ, SENSORS, clamp, discretise, measure, reversal_variance, scale_vector, substeps
+from .lpv import MAX_SUBSTEPS, NZ, SENSORS, clamp, discretise, measure, reversal_variance, scale_vector, substeps
 from .ekf import _model
 
 
@@ -75,6 +75,8 @@ class KalmanResidual:
         kf.x = z0.reshape(-1, 1).copy()
         kf.P = P0.copy()
         kf.Q = np.diag(self.q * self.dt)
+        # Q h/2 for a sample predicted in n pieces (h = dt / n), trapezoidal rule (ekf._propagate)
+        self._half_q = [None] + [np.diag(0.5 * self.q * self.dt / n) for n in range(1, MAX_SUBSTEPS + 1)]
         self._kf = kf
         self._scratch = [np.empty((NZ, NZ)), np.empty(NZ), np.empty((4, 4)), np.empty(4), np.empty(4),
                          np.empty((NZ, NZ)), np.empty(NZ)]
@@ -109,7 +111,7 @@ class KalmanResidual:
         discretise(A, f, self.dt, self.scale, Ad, step)
         n_sub = substeps(step[0], step[1], step[3], step[4])  # a fast transient: re-linearised pieces
         h = self.dt / n_sub
-        half_q = np.diag(0.5 * self.q * h)
+        half_q = self._half_q[n_sub]
         for _ in range(n_sub):
             if n_sub > 1:
                 _model(z, u_open, P, F, 0, -1, self.model.half_range_v, A, f, A4, dfds, f4, A5, f5)

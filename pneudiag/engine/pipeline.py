@@ -131,6 +131,7 @@ class Diagnoser:
         self.rig, self.rules = rig, rules
         self.model = ActuatorModel(rig)
         self.calibration = calibration or calibration_for(rig)
+        self.isolation_tuning = self.calibration.tuning.for_isolation()
         self.keep_traces = keep_traces
 
     # -- detection ------------------------------------------------------------------------------
@@ -208,14 +209,13 @@ class Diagnoser:
     def _isolate(self, prep: Prepared, gen: KalmanResidual, zs, first: Detection, alarms) -> Finding | None:
         """The best-explaining fault and its evidence; None when no fault of the rules explains the alarm."""
         t = prep.block.t
-        w = window_for(self.model, prep.block, zs, first.onset, first.alarm, self.rules, gen.used,
-                       self.calibration.tuning.for_isolation())
+        w = window_for(self.model, prep.block, zs, first.onset, first.alarm, self.rules, gen.used, self.isolation_tuning)
         present = set(prep.channels)
         fits = []
         for rule in self.rules.faults:
             if not set(rule.detect_needs) <= present:
                 continue
-            fit = fit_candidate(self.model, w, rule, self.rules, gen.used, self.calibration.tuning.for_isolation())
+            fit = fit_candidate(self.model, w, rule, self.rules, gen.used, self.isolation_tuning)
             if fit is not None:
                 fits.append(fit)
         ranked = rank(fits, self.rules)
@@ -247,14 +247,14 @@ class Diagnoser:
         that the sensor or group they point at agrees with the verdict.
         """
         out = []
-        bank = ObserverBank(self.model, prep.dt, w.block.present, self.calibration.tuning.for_isolation())
+        bank = ObserverBank(self.model, prep.dt, w.block.present, self.isolation_tuning)
         sensor, scores = bank.isolate_sensor(bank.run(w.block), w.k_on)
         details["bank_rise"] = {k: round(float(v), 3) for k, v in scores.items() if np.isfinite(v)}
         if sensor:
             out.append(f"observer bank: only the observer blind to {sensor} stays quiet, which points at the {sensor} sensor")
         elif scores and max(v for v in scores.values() if np.isfinite(v)) > 0.4:
             out.append("observer bank: every observer responds alike, as for a fault of the plant rather than of one sensor")
-        parity = ParityResidual(self.model, prep.dt, w.block.present, self.calibration.tuning.for_isolation())
+        parity = ParityResidual(self.model, prep.dt, w.block.present, self.isolation_tuning)
         group, pscores = parity.isolate(parity.run(w.block), w.k_on)
         details["parity_rise"] = {k: round(float(v), 3) for k, v in pscores.items() if np.isfinite(v)}
         if group:
