@@ -12,7 +12,7 @@ import os
 # One BLAS thread unless the user says otherwise: the engine's matrices are 5 to ~50 wide, so
 # BLAS threads only contend, and on a busy two-core machine the parity residuals ran ~30 %
 # slower with them (`pneudiag analyze sample_logs/` under one busy core: 6.1-6.9 s against
-# 4.4-4.8 s). Set before numpy is first imported, which is below.
+# 4.4-4.8 s; BENCHMARKS.md, "BLAS threads"). Set before numpy is first imported, below.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 

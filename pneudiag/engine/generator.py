@@ -41,8 +41,9 @@ class FilterTuning:
     q_spool: float = 1e-3
     # Isolation fits hypotheses to faulty data that none of them models exactly (a size that
     # ramps, a leak whose flow law is not the orifice's); room for unmodelled force lets the
-    # likelihoods rank what each explains instead of punishing a near fit (benchmarked:
-    # class right 96 % with it, 92 % with detection's value).
+    # likelihoods rank what each explains instead of punishing a near fit. Measured with
+    # `python benchmarks/detection.py --q-velocity-isolation 1e-5` against the default: class
+    # right 96 % against 99 % of all detected nominal faults (BENCHMARKS.md).
     q_velocity_isolation: float = 4e-3
 
     def for_isolation(self) -> "FilterTuning":
