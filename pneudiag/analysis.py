@@ -6,6 +6,7 @@ The library side of `pneudiag analyze`; the CLI only loops, shows progress and r
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
+import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +20,16 @@ from .logdata import Log
 from .model.params import Rig
 
 LOG_SUFFIXES = (".csv", ".txt", ".tsv", ".parquet", ".pq", ".mat")
+
+
+def internal_error_result(file: str, actuator: str | None, exc: Exception, debug: bool) -> ActuatorResult:
+    """An unexpected exception as one input's error (CONTRACT §4: it never stops the others);
+    the traceback is kept in ``details`` only when debugging."""
+    res = error_result(file, f"internal error: {type(exc).__name__}: {exc}"
+                       + ("" if debug else " (run with --debug for the traceback)"), actuator)
+    if debug:
+        res.notes.append("traceback:\n" + "".join(traceback.format_exception(exc)))
+    return res
 
 
 def expand_inputs(paths: Iterable[str | Path]) -> list[Path]:
@@ -39,6 +50,7 @@ class Analyzer:
     read_options: ReadOptions | None = None
     leak_limit_percent_per_min: float = DEFAULT_LIMIT
     keep_traces: bool = True
+    debug: bool = False  # keep the traceback of an internal error in the result (CLI --debug)
 
     def __post_init__(self):
         self.diagnoser = Diagnoser(self.rig, self.rules, keep_traces=self.keep_traces)
@@ -51,6 +63,8 @@ class Analyzer:
             return [error_result(str(path), str(exc).removeprefix(f"{path}: "))]
         except OSError as exc:
             return [error_result(str(path), f"cannot read: {exc.strerror or exc}")]
+        except Exception as exc:  # a reader bug must not stop the batch either
+            return [internal_error_result(str(path), None, exc, self.debug)]
         return list(self.analyze_log(log, str(path)))
 
     def analyze_log(self, log: Log, file: str) -> Iterator[ActuatorResult]:
@@ -61,6 +75,8 @@ class Analyzer:
                 yield error_result(file, exc.problem if exc.where is None else f"{exc.where}: {exc.problem}", act.name)
             except PneudiagError as exc:
                 yield error_result(file, str(exc), act.name)
+            except Exception as exc:  # a bug, not bad input: this actuator's error, the others go on
+                yield internal_error_result(file, act.name, exc, self.debug)
 
     def _actuator(self, log: Log, act, file: str) -> ActuatorResult:
         if act.n_samples < 20:

@@ -168,3 +168,33 @@ def test_real_pressure_decay_tests_rank_the_aluminium_chamber_tightest():
     assert res["Aluminium"]["status"] == "healthy"
     assert res["Ultimaker_015"]["status"] == res["Ultimaker_020"]["status"] == "faulty"
     assert r.exit_code == 1
+
+
+def test_an_internal_error_in_one_actuator_is_its_error_and_the_others_go_on(monkeypatch, tmp_path):
+    from pneudiag.engine import pipeline
+
+    real = pipeline.Diagnoser.diagnose_actuator
+
+    def flaky(self, act, *a, **k):
+        if act.name == "axis-2":
+            raise ZeroDivisionError("boom")
+        return real(self, act, *a, **k)
+
+    monkeypatch.setattr(pipeline.Diagnoser, "diagnose_actuator", flaky)
+    path = tmp_path / "two.csv"
+    src = read_log(SAMPLES / "healthy_square.csv").actuator()
+    cols = ["time[s]"] + [f"{a}.{ch}" for a in ("axis-1", "axis-2") for ch in src.channels]
+    rows = [",".join(cols)]
+    for i in range(src.n_samples):
+        rows.append(",".join([f"{src.time_s[i]:.4f}"] + [repr(float(src[ch][i])) for _ in range(2) for ch in src.channels]))
+    path.write_text("\n".join(rows) + "\n")
+    r = run("analyze", path, "--format", "json")
+    assert r.exit_code == 3, r.output  # no fault, one actuator could not be analysed
+    doc = json.loads(r.stdout)
+    by_act = {x["actuator"]: x for x in doc["results"]}
+    assert by_act["axis-1"]["status"] == "healthy"
+    assert by_act["axis-2"]["status"] == "error"
+    assert by_act["axis-2"]["error"].startswith("internal error: ZeroDivisionError: boom")
+    assert "Traceback" not in r.output
+    dbg = run("--debug", "analyze", path, "--format", "json")
+    assert dbg.exit_code == 3 and "Traceback" in dbg.output and "flaky" in dbg.output

@@ -210,3 +210,34 @@ def test_implausible_pressures_are_pointed_out(diagnoser):
     gauge = ActuatorLog(act.name, act.time_s, dict(act.signals, pressure_p=act["pressure_p"] - 101_325 * 5))
     res = diagnoser.diagnose_actuator(gauge, "x")
     assert any("below half an atmosphere" in n for n in res.notes)
+
+
+def test_a_position_far_beyond_the_stroke_is_no_end_stop_contact():
+    dt = 1e-3
+    # moves there smoothly, so only the distance tells an implausible reading from contact
+    beyond = np.concatenate([np.linspace(0.1, 0.25, 150), np.full(200, 0.25)])  # 0.2 m stroke: 50 mm beyond
+    below = np.concatenate([np.linspace(0.1, -0.03, 150), np.full(200, -0.03)])
+    assert not end_stop_contact(beyond, 0.2, dt)[150:].any()
+    assert not end_stop_contact(below, 0.2, dt)[150:].any()
+    at_end = np.concatenate([np.linspace(0.1, 0.2005, 150), np.full(200, 0.2005)])  # within the stop's compliance
+    assert end_stop_contact(at_end, 0.2, dt)[150:].all()
+
+
+def _log_with(channels: dict, n=3000, dt=1e-3):
+    t = np.arange(n) * dt
+    return ActuatorLog("axis-1", t, {k: (v(t) if callable(v) else np.full(n, v)) for k, v in channels.items()})
+
+
+def test_a_log_without_sensor_channels_is_an_error_not_healthy(diagnoser):
+    res = diagnoser.diagnose_actuator(_log_with({"valve_cmd": lambda t: 5 + np.sin(t)}), "cmd-only.csv")
+    assert res.status == "error" and res.faults == []
+    assert "nothing was evaluated" in res.error and "no sensor channel" in res.error
+
+
+def test_a_log_masked_throughout_is_an_error_that_says_why(diagnoser):
+    # the piston rests on its retracted stop for the whole log while the command moves
+    act = _log_with({"valve_cmd": lambda t: 4.5 + 0.1 * np.sin(t), "position": 0.0, "pressure_p": 101325.0,
+                     "pressure_n": 701325.0})
+    res = diagnoser.diagnose_actuator(act, "at-stop.csv")
+    assert res.status == "error"
+    assert "every sample is masked" in res.error and "end-stop contact" in res.error

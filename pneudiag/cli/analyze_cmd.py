@@ -15,7 +15,7 @@ from ..engine.leaktest import DEFAULT_LIMIT
 from ..engine.rules import load_rules
 from ..errors import EXIT_FAULT, EXIT_INPUT_ERROR, EXIT_OK, UsageError
 from ..report import render_html, render_json, render_markdown, render_text
-from .app import app, guarded
+from .app import app, guarded, state
 from .common import (DECIMAL_OPTION, DELIMITER_OPTION, MAP_OPTION, NO_HEADER_OPTION, RIG_OPTION, THOUSANDS_OPTION,
                      TOLERANCE_OPTION, console, err_console, read_options, rig_from_option)
 
@@ -74,7 +74,7 @@ def analyze_command(
     if not files:
         raise UsageError("no log files found in " + ", ".join(map(str, logs)))
     analyzer = Analyzer(the_rig, the_rules, read_options(map_, delimiter, thousands, no_header, sample_tolerance, decimal),
-                        leak_limit, keep_traces=(fmt == "html" and not no_figures))
+                        leak_limit, keep_traces=(fmt == "html" and not no_figures), debug=state.debug)
     results = []
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err_console, transient=True, disable=not err_console.is_terminal or len(files) < 2) as bar:
@@ -86,6 +86,9 @@ def analyze_command(
     for r in results:
         if r.status == "error":
             err_console.print(f"pneudiag: {r.file}: {r.error}", markup=False, highlight=False, soft_wrap=True)
+            for note in r.notes:
+                if note.startswith("traceback:"):
+                    err_console.print(note, markup=False, highlight=False, soft_wrap=True)
     if fmt == "text":
         if out:
             from io import StringIO

@@ -31,6 +31,9 @@ from .rules import Rules
 
 END_STOP_MARGIN_M = 1e-3  # closer than this to an end is contact: the model's stops are idealised
 END_STOP_DILATE_S = 0.05
+# A reading further than this beyond an end of the stroke is no contact but an implausible
+# reading (wrong unit, zero or rig, or a sensor fault): it is pointed out, never masked.
+BEYOND_STROKE_M = 5e-3
 MISMATCH_S = 1.0  # an alarm this soon after the start-up may be the rig, not a fault
 WARMUP_S = 0.5  # the filter's initial transient (its slowest healthy mode settles within it)
 
@@ -41,7 +44,7 @@ MAX_PISTON_SPEED_M_PER_S = 5.0  # faster than any pneumatic piston: a jump this 
 def end_stop_contact(x: np.ndarray, stroke: float, dt: float) -> np.ndarray:
     """Samples where the piston sits at an end stop. A stretch near an end counts only if the
     position got there by moving, not by jumping (a dropout reading zero is no contact)."""
-    near = (x < END_STOP_MARGIN_M) | (x > stroke - END_STOP_MARGIN_M)
+    near = ((x < END_STOP_MARGIN_M) & (x > -BEYOND_STROKE_M)) | ((x > stroke - END_STOP_MARGIN_M) & (x < stroke + BEYOND_STROKE_M))
     if not near.any():
         return near
     edges = np.diff(np.concatenate([[0], near.astype(np.int8), [0]]))
@@ -110,10 +113,23 @@ def plausibility_notes(act: ActuatorLog, model: ActuatorModel) -> list[str]:
                          "wrong unit, or wrong rig (--rig)?")
     if act.has("position"):
         x = act["position"][np.isfinite(act["position"])]
-        if len(x) and (x.min() < -5e-3 or x.max() > model.stroke + 5e-3):
+        if len(x) and (x.min() < -BEYOND_STROKE_M or x.max() > model.stroke + BEYOND_STROKE_M):
             notes.append(f"position spans {x.min() * 1e3:.1f} to {x.max() * 1e3:.1f} mm, outside the rig's stroke "
                          f"(0 to {model.stroke * 1e3:.0f} mm): wrong unit, zero, or rig (--rig)?")
     return notes
+
+
+def nothing_to_evaluate(prep: Prepared) -> str | None:
+    """Why no residual can be judged on this log, or None. A log where nothing was compared
+    with the model has no verdict: calling it healthy would claim what was never checked."""
+    if not prep.block.present.any():
+        return ("nothing was evaluated: the log has no sensor channel to compare with the model (needs position, "
+                "pressure_p, pressure_n or acceleration; found " + (", ".join(prep.channels) or "none") + ")")
+    judged = ~prep.block.mask & np.isfinite(prep.block.Y).any(axis=1)
+    if not judged.any():
+        why = ", ".join(f"{k} {100 * v:.0f} %" for k, v in sorted(prep.mask_reasons.items(), key=lambda kv: -kv[1]))
+        return f"nothing was evaluated: every sample is masked ({why})"
+    return None
 
 
 @dataclass
@@ -170,6 +186,9 @@ class Diagnoser:
                              masked_reasons=prep.mask_reasons, metadata=dict(metadata or {}))
         self._coverage(res, prep.channels)
         res.notes += plausibility_notes(act, self.model)
+        if (why := nothing_to_evaluate(prep)) is not None:
+            res.status, res.error = "error", why
+            return res
         if not self.calibration.calibrated:
             res.notes.append("thresholds are not calibrated for this rig: run `pneudiag fit` on healthy logs "
                              "(defaults are conservative and may miss small faults)")
