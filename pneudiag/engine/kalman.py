@@ -56,9 +56,11 @@ class KalmanResidual:
         self._kf: KalmanFilter | None = None
 
     # -- batch ------------------------------------------------------------------------------
-    def run_full(self, block: Block):
-        """Everything the compiled filter returns (innovations, S, NIS, log-likelihood, states)."""
-        z0, P0 = initial_state(self.model, block)
+    def run_full(self, block: Block, z0: np.ndarray | None = None, P0: np.ndarray | None = None):
+        """Everything the compiled filter returns (innovations, S, NIS, log-likelihood, states,
+        final z and P); from (z0, P0) when given, so that a stream continues where its last chunk ended."""
+        if z0 is None:
+            z0, P0 = initial_state(self.model, block)
         # The filter keeps tracking through masked stretches (end stops): the mask only keeps
         # them out of the evaluation. Missing samples (NaN) are skipped channel by channel.
         return ekf_run(block.u_open, block.Y, self.used, np.zeros(len(block.t), dtype=np.bool_), self.model.params, self.F, self.q, self.r,

@@ -13,13 +13,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import binary_dilation
 
 from ..logdata import ActuatorLog, Log
 from ..model.actuator import ActuatorModel
 from ..model.params import Rig
 from .calibration import Calibration, calibration_for
-from .evaluate import K_MEAN, K_VAR, KINDS, cusum_run, first_alarm
+from .evaluate import KINDS
 from .generator import Block
 from .isolate import describe_size, fit_candidate, rank, window_for
 from .bank import ObserverBank
@@ -28,14 +27,10 @@ from .parity import ParityResidual
 from .lpv import SENSORS
 from .result import ActuatorResult, Alternative, Finding, Traces
 from .rules import Rules
+from .stages import (END_STOP_DILATE_S, END_STOP_MARGIN_M, MAX_PISTON_SPEED_M_PER_S, WARMUP_S, CausalMask,  # noqa: F401
+                     CusumStage, Plausibility, ResidualStage)
 
-END_STOP_MARGIN_M = 1e-3  # closer than this to an end is contact: the model's stops are idealised
-END_STOP_DILATE_S = 0.05
 MISMATCH_S = 1.0  # an alarm this soon after the start-up may be the rig, not a fault
-WARMUP_S = 0.5  # the filter's initial transient (its slowest healthy mode settles within it)
-
-
-MAX_PISTON_SPEED_M_PER_S = 5.0  # faster than any pneumatic piston: a jump this big is the sensor
 
 
 def end_stop_contact(x: np.ndarray, stroke: float, dt: float) -> np.ndarray:
@@ -63,55 +58,58 @@ class Prepared:
     null_v: float
 
 
+def engine_arrays(signals, n: int, model: ActuatorModel, null: float) -> tuple[np.ndarray, np.ndarray]:
+    """The commanded spool opening (n,) and the sensors (n, 4) in lpv.SENSORS order, NaN where absent."""
+    Y = np.full((n, 4), np.nan)
+    for c, ch in enumerate(SENSORS):
+        if ch in signals:
+            Y[:, c] = signals[ch]
+    if "valve_cmd" in signals:
+        u_open = np.clip((signals["valve_cmd"] - null) / model.half_range_v, -1.0, 1.0)
+    else:
+        u_open = np.full(n, np.nan)  # unknown input: the filter estimates the opening
+    return u_open, Y
+
+
 def prepare(act: ActuatorLog, model: ActuatorModel, null_v: float | None = None) -> Prepared:
-    """SI arrays in the engine's layout, the commanded spool opening, and where to trust the model."""
+    """SI arrays in the engine's layout, the commanded spool opening, and where to trust the model
+    (the causal mask of engine.stages, as `watch` and `analyze` compute it)."""
     t = act.time_s
     n = len(t)
     dt = float(np.median(np.diff(t))) if n > 1 else 1e-3
-    Y = np.full((n, 4), np.nan)
-    for c, ch in enumerate(SENSORS):
-        if act.has(ch):
-            Y[:, c] = act[ch]
     null = model.null_v if null_v is None else null_v
-    if act.has("valve_cmd"):
-        u_open = np.clip((act["valve_cmd"] - null) / model.half_range_v, -1.0, 1.0)
-    else:
-        u_open = np.full(n, np.nan)  # unknown input: the filter estimates the opening
-    reasons = {}
-    mask = np.zeros(n, dtype=bool)
-    warm = t - t[0] < WARMUP_S
-    mask |= warm
-    reasons["filter start-up"] = float(warm.mean())
-    if act.has("position"):
-        contact = binary_dilation(end_stop_contact(act["position"], model.stroke, dt),
-                                  iterations=max(1, int(END_STOP_DILATE_S / dt)))
-        reasons["end-stop contact"] = float((contact & ~mask).mean())
-        mask |= contact
-    gap = ~np.isfinite(Y).any(axis=1) if np.isfinite(Y).any() else np.zeros(n, dtype=bool)
-    reasons["missing samples"] = float((gap & ~mask).mean())
-    mask |= gap
+    u_open, Y = engine_arrays(act.signals, n, model, null)
+    masker = CausalMask(model.stroke, dt, act.has("position"))
+    masker.restart(float(t[0]) if n else 0.0, after_gap=False)
+    mask = masker.push(t, act["position"] if act.has("position") else None, Y)
     channels = [ch for ch in ("valve_cmd",) + SENSORS if act.has(ch)]
-    return Prepared(Block(t, u_open, Y, mask), dt, channels, {k: v for k, v in reasons.items() if v > 0}, null)
+    return Prepared(Block(t, u_open, Y, mask), dt, channels, masker.reasons(n), null)
 
 
 def plausibility_notes(act: ActuatorLog, model: ActuatorModel) -> list[str]:
     """Readings no healthy rig gives: usually a wrong unit or map, said before anything is judged."""
+    counts = Plausibility()
+    counts.push(act.signals, model.p_atm)
+    return plausibility_from(counts, model)
+
+
+def plausibility_from(c: Plausibility, model: ActuatorModel) -> list[str]:
+    """plausibility_notes from running counts (engine.stages.Plausibility)."""
     notes = []
     for ch in ("pressure_p", "pressure_n", "supply_pressure"):
-        if not act.has(ch):
+        if ch not in c.n:
             continue
-        p = act[ch][np.isfinite(act[ch])]
-        low = float(np.mean(p < 0.5 * model.p_atm)) if len(p) else 0.0
+        low = c.low.get(ch, 0) / c.n[ch] if c.n[ch] else 0.0
         if low > 0.01:
             notes.append(f"{ch} reads below half an atmosphere (absolute) on {100 * low:.0f} % of the samples: pressures "
                          "are absolute in pneudiag; a gauge sensor needs a gauge unit (barg, kPag, psig) in the header or --map")
-        if len(p) and float(np.max(p)) > 1.5 * model.p_supply:
-            notes.append(f"{ch} reaches {np.max(p) / 1e3:.0f} kPa, far above the rig's supply ({model.p_supply / 1e3:.0f} kPa): "
+        if c.n[ch] and c.max[ch] > 1.5 * model.p_supply:
+            notes.append(f"{ch} reaches {c.max[ch] / 1e3:.0f} kPa, far above the rig's supply ({model.p_supply / 1e3:.0f} kPa): "
                          "wrong unit, or wrong rig (--rig)?")
-    if act.has("position"):
-        x = act["position"][np.isfinite(act["position"])]
-        if len(x) and (x.min() < -5e-3 or x.max() > model.stroke + 5e-3):
-            notes.append(f"position spans {x.min() * 1e3:.1f} to {x.max() * 1e3:.1f} mm, outside the rig's stroke "
+    if c.n.get("position"):
+        lo, hi = c.min["position"], c.max["position"]
+        if lo < -5e-3 or hi > model.stroke + 5e-3:
+            notes.append(f"position spans {lo * 1e3:.1f} to {hi * 1e3:.1f} mm, outside the rig's stroke "
                          f"(0 to {model.stroke * 1e3:.0f} mm): wrong unit, zero, or rig (--rig)?")
     return notes
 
@@ -135,76 +133,60 @@ class Diagnoser:
         self.keep_traces = keep_traces
 
     # -- detection ------------------------------------------------------------------------------
-    def residuals(self, prep: Prepared):
-        """Normalised Kalman residuals (n, m), their names, and the filter's outputs."""
-        gen = KalmanResidual(self.model, prep.dt, prep.block.present, self.calibration.tuning)
-        innov, svar, nis, ll, zs, _, _ = gen.run_full(prep.block)
+    def normalise(self, gen: KalmanResidual, innov: np.ndarray, svar: np.ndarray) -> np.ndarray:
+        """Normalised residuals (n, m) from a chunk of raw innovations and their variances."""
         raw = (innov / np.sqrt(svar))[:, gen.used]
         x = np.empty_like(raw)
         for j, name in enumerate(gen.residual_names):
             norm = self.calibration.norm(name)
             x[:, j] = (raw[:, j] - norm.mean) / norm.std
-        return gen, x, zs, innov, svar
+        return x
+
+    def residual_stage(self, dt: float, present) -> ResidualStage:
+        """The residuals as a stage fed chunk by chunk (engine.stages); `residuals` is one chunk of it."""
+        return ResidualStage(self, dt, present)
+
+    def residuals(self, prep: Prepared):
+        """Normalised Kalman residuals (n, m), their names, and the filter's outputs."""
+        stage = self.residual_stage(prep.dt, prep.block.present)
+        stage.start(prep.block)
+        x, zs, innov, svar = stage.push(prep.block)
+        return stage.gen, x, zs, innov, svar
+
+    def cusum_stage(self, names) -> CusumStage:
+        return CusumStage(names, self.calibration)
 
     def detect(self, names, x, mask):
         """CUSUMs of every residual; the earliest alarm, and the statistics for plots."""
-        stats, alarms = {}, []
-        for j, name in enumerate(names):
-            g, _ = cusum_run(x[:, j], mask, K_MEAN, K_VAR, np.zeros(3))
-            norm = self.calibration.norm(name)
-            for i, kind in enumerate(KINDS):
-                stats[f"{name}:{kind}"] = g[:, i]
-                hit = first_alarm(g[:, i], norm.threshold(kind))
-                if hit:
-                    alarms.append(Detection(name, kind, hit[0], hit[1]))
-        alarms.sort(key=lambda d: (d.alarm, d.onset))
-        return alarms, stats
+        hits, _, g = self.cusum_stage(names).push(x, mask, 0, keep=True)
+        stats = {f"{name}:{kind}": g[:, j, i] for j, name in enumerate(names) for i, kind in enumerate(KINDS)}
+        return [Detection(*h) for h in hits], stats
 
     # -- the whole diagnosis --------------------------------------------------------------------
     def diagnose_actuator(self, act: ActuatorLog, file: str, null_v: float | None = None,
                           metadata: dict | None = None) -> ActuatorResult:
-        prep = prepare(act, self.model, null_v)
-        res = ActuatorResult(file=file, actuator=act.name, status="healthy", channels=prep.channels,
-                             duration_s=float(act.time_s[-1] - act.time_s[0]) if act.n_samples else 0.0,
-                             samples=act.n_samples, masked_fraction=float(prep.block.mask.mean()),
-                             masked_reasons=prep.mask_reasons, metadata=dict(metadata or {}))
-        self._coverage(res, prep.channels)
-        res.notes += plausibility_notes(act, self.model)
-        if not self.calibration.calibrated:
-            res.notes.append("thresholds are not calibrated for this rig: run `pneudiag fit` on healthy logs "
-                             "(defaults are conservative and may miss small faults)")
-        gen, x, zs, innov, svar = self.residuals(prep)
-        res.generators = [gen.name]
-        alarms, stats = self.detect(gen.residual_names, x, prep.block.mask)
-        if self.keep_traces:
-            res.traces = Traces(prep.block.t, {ch: act[ch] for ch in prep.channels},
-                                {n: x[:, j] for j, n in enumerate(gen.residual_names)}, stats,
-                                {k: self.calibration.norm(k.split(":")[0]).threshold(k.split(":")[1]) for k in stats},
-                                prep.block.mask)
-        if not alarms:
-            return res
-        first = alarms[0]
-        finding = self._isolate(prep, gen, zs, first, alarms)
-        res.generators = [gen.name, ObserverBank.name, ParityResidual.name]
-        t = prep.block.t
-        from_start = t[first.onset] - t[0] < WARMUP_S + MISMATCH_S
-        if finding is None:
-            # Not a fault of the vocabulary: say what happened instead of inventing one.
-            res.status = "error"
-            where = "from the start of the log" if from_start else f"at t = {t[first.onset]:.2f} s"
-            res.error = (f"the model does not explain this log: the residuals ({first.residual}) leave their healthy "
-                         f"range {where} and no fault of the rules explains them; "
-                         + (("the rig does not describe this machine, and without a logged valve command `pneudiag fit` "
-                             "cannot identify it" if "valve_cmd" not in prep.channels else
-                             "the rig does not describe this machine: run `pneudiag fit` on its healthy logs")
-                            if from_start or not self.calibration.calibrated else "a fault outside the rules, or the rig model does not hold here"))
-            return res
-        if from_start:
-            finding.evidence.append("the residuals are out of range from the start of the log: a fault present before "
-                                    "the log began, or a rig file that does not describe this machine")
-        res.status = "faulty"
-        res.faults = [finding]
-        return res
+        """The whole log through the streaming engine in one chunk (engine.monitor), as `watch` runs it."""
+        from .monitor import Monitor
+
+        mon = Monitor(self, act.name, act.channels, file=file, null_v=null_v, metadata=metadata,
+                      keep_traces=self.keep_traces)
+        mon.push(act.time_s, act.signals)
+        return mon.close()
+
+    def mismatch_message(self, first: Detection, t: np.ndarray, t0: float, channels) -> tuple[str, bool]:
+        """What to say when no fault of the rules explains an alarm, and whether it came right after the start."""
+        from_start = t[first.onset] - t0 < WARMUP_S + MISMATCH_S
+        where = "from the start of the log" if from_start else f"at t = {t[first.onset]:.2f} s"
+        msg = (f"the model does not explain this log: the residuals ({first.residual}) leave their healthy "
+               f"range {where} and no fault of the rules explains them; "
+               + (("the rig does not describe this machine, and without a logged valve command `pneudiag fit` "
+                   "cannot identify it" if "valve_cmd" not in channels else
+                   "the rig does not describe this machine: run `pneudiag fit` on its healthy logs")
+                  if from_start or not self.calibration.calibrated else "a fault outside the rules, or the rig model does not hold here"))
+        return msg, from_start
+
+    def coverage(self, res: ActuatorResult, channels: list[str]) -> None:
+        self._coverage(res, channels)
 
     def _isolate(self, prep: Prepared, gen: KalmanResidual, zs, first: Detection, alarms) -> Finding | None:
         """The best-explaining fault and its evidence; None when no fault of the rules explains the alarm."""

@@ -1,0 +1,398 @@
+"""Live diagnosis of one actuator in bounded memory: ``push(t, signals) -> events``, ``close() -> result``.
+
+The one engine behind `analyze` (a whole log, or a file's row batches, pushed through it) and
+`watch` (a stream's micro-batches). It holds the state of every stage (engine.stages: the
+causal mask, the Kalman filter, the CUSUMs) and a ring buffer of the last ``lookback_s``
+seconds that onset estimation and isolation look back into; the result never depends on how
+the samples were cut into chunks (tests/test_monitor.py).
+
+Start-up. The sample time ``dt`` and the filter's initial state are taken from the first
+``WARMUP_S`` of samples (the stretch the start-up mask hides anyway): the samples are held
+until that much has arrived, then processed.
+
+Time. A sample whose time is not after the last accepted one is dropped and counted
+(out of order). An interval longer than ``GAP_FACTOR`` x dt is a time gap: the filter is
+restarted from the next sample's readings and its start-up masked again; the CUSUMs hold.
+
+Alarms, the latch and re-arm rule (the same in both modes):
+1. armed: the first statistic to cross its threshold raises a *detection* (event
+   ``detection``, at once). Every other statistic crossing within ``NEAR_S`` of it is noted.
+2. isolating: when the isolation window (``rules.settings.isolation_window_s`` after the
+   detection) has filled, or at ``close()`` with the window clipped, the candidate faults are
+   fitted over it (Diagnoser._isolate) and
+   - a fault not reported yet for this actuator becomes an ``alarm`` event and a finding;
+     the CUSUMs are re-armed (restarted at zero) at the window's end, so that a second,
+     different fault later on is detected and reported;
+   - the same fault again (it persists, and the restarted CUSUMs find it) is counted as a
+     repeat, not reported again; the next re-arm waits a hold-off that doubles with each
+     repeat (one isolation window, two, four ... at most ``lookback_s``), so that a persisting
+     fault costs a bounded share of the time;
+   - no fault of the rules explains the first alarm: the actuator's verdict is the model
+     mismatch (status ``error``, as `analyze` reports it) and the monitor latches: the model
+     does not describe this machine, so later alarms would say nothing new. A later
+     unexplained alarm after a fault was found is counted, with the same hold-off.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..logdata import ActuatorLog
+from .generator import Block
+from .lpv import SENSORS
+from .result import ActuatorResult, Finding, Traces
+from .stages import WARMUP_S
+
+GAP_FACTOR = 1.5  # as io.read's default: an interval this many dt long skipped at least one sample
+NEAR_S = 0.5  # crossings this soon after the first are reported with it (Finding.residuals)
+LOOKBACK_S = 60.0
+BASELINE_S = 5.0  # isolate.BASELINE_S: healthy readings before the onset for the signal tests
+
+ARMED, ISOLATING, HOLD, LATCHED = "armed", "isolating", "hold", "latched"
+
+
+class History:
+    """Ring buffer of the last ``cap`` samples (t, u_open, Y, mask, prior states), absolute indices."""
+
+    def __init__(self, cap: int, nz: int):
+        self.cap = cap
+        self.t = np.empty(cap)
+        self.u = np.empty(cap)
+        self.Y = np.empty((cap, 4))
+        self.mask = np.empty(cap, dtype=bool)
+        self.zs = np.empty((cap, nz))
+        self.end = 0  # absolute index one past the newest sample
+
+    @property
+    def oldest(self) -> int:
+        return max(0, self.end - self.cap)
+
+    def append(self, t, u, Y, mask, zs) -> None:
+        n = len(t)
+        assert n <= self.cap
+        idx = np.arange(self.end, self.end + n) % self.cap
+        self.t[idx], self.u[idx], self.Y[idx], self.mask[idx], self.zs[idx] = t, u, Y, mask, zs
+        self.end += n
+
+    def slice(self, a: int, b: int):
+        a = max(a, self.oldest)
+        idx = np.arange(a, b) % self.cap
+        return a, Block(self.t[idx], self.u[idx], self.Y[idx], self.mask[idx]), self.zs[idx]
+
+
+@dataclass
+class Episode:
+    """One alarm: its first crossing (residual, kind, onset, alarm index) and those near it."""
+
+    first: tuple
+    hits: list = field(default_factory=list)
+    due: int = 0  # absolute index at which the isolation window is full
+
+
+class Monitor:
+    """Diagnoses one actuator's samples as they come (module docstring)."""
+
+    def __init__(self, diagnoser, actuator: str, channels, *, file: str = "<stream>", null_v: float | None = None,
+                 metadata: dict | None = None, keep_traces: bool = False, lookback_s: float = LOOKBACK_S):
+        from .pipeline import Plausibility
+
+        self.diag, self.model = diagnoser, diagnoser.model
+        self.actuator, self.file = actuator, file
+        self.signal_channels = [ch for ch in channels if ch != "time"]
+        self.channels = [ch for ch in ("valve_cmd",) + SENSORS if ch in self.signal_channels]
+        self.null = self.model.null_v if null_v is None else null_v
+        self.metadata = dict(metadata or {})
+        self.keep_traces = keep_traces
+        self.lookback_s = lookback_s
+        self.present = np.array([ch in self.signal_channels for ch in SENSORS])
+        self.plaus = Plausibility()
+        self._pending: list[tuple[np.ndarray, dict]] = []  # held until WARMUP_S has arrived
+        self.started = False
+        self.dt = float("nan")
+        self.n = 0  # samples accepted and processed
+        self.t_first: float | None = None
+        self.t_last = -np.inf
+        self.out_of_order = 0
+        self.gaps: list[tuple[float, float]] = []
+        self.state = ARMED
+        self.episode: Episode | None = None
+        self.rearm_at = 0
+        self.repeats = 0
+        self.findings: list[Finding] = []
+        self.detections = 0
+        self.unexplained = 0
+        self.error: str | None = None
+        self.isolated = False
+        self.peak: dict[str, float] = {}
+        self._traces: list = []
+
+    # -- input ------------------------------------------------------------------------------
+    def push(self, t, signals: dict) -> list[dict]:
+        """Samples (t (n,) in s, each channel (n,) in SI); returns the events they raised."""
+        t = np.asarray(t, dtype=float)
+        if not len(t):
+            return []
+        keep = np.isfinite(t)
+        run = np.maximum.accumulate(np.concatenate([[self.t_last], np.where(keep, t, -np.inf)]))
+        keep &= t > run[:-1]
+        if not keep.all():
+            self.out_of_order += int((~keep).sum())
+            t = t[keep]
+            signals = {k: np.asarray(v, dtype=float)[keep] for k, v in signals.items()}
+        if not len(t):
+            return []
+        self.t_last = float(t[-1])
+        sig = {ch: np.asarray(signals[ch], dtype=float) for ch in self.signal_channels if ch in signals}
+        for ch in self.signal_channels:  # a channel missing from a chunk reads NaN there
+            sig.setdefault(ch, np.full(len(t), np.nan))
+        if self.t_first is None:
+            self.t_first = float(t[0])
+        if not self.started:
+            self._pending.append((t, sig))
+            if t[-1] - self.t_first < WARMUP_S:
+                return []
+            return self._start()
+        return self._process(t, sig)
+
+    def _start(self, at_close: bool = False) -> list[dict]:
+        from .pipeline import engine_arrays
+        from .stages import CausalMask
+
+        t = np.concatenate([p[0] for p in self._pending])
+        sig = {ch: np.concatenate([p[1][ch] for p in self._pending]) for ch in self.signal_channels}
+        self._pending = []
+        if len(t) < 2:
+            return []
+        j = int(np.searchsorted(t - t[0], WARMUP_S, side="left"))
+        j = min(max(j, 1), len(t) - 1)
+        self.dt = float(np.median(np.diff(t[: j + 1])))
+        self.started = True
+        self.stage = self.diag.residual_stage(self.dt, self.present)
+        self.names = self.stage.names
+        self.cusum = self.diag.cusum_stage(self.names)
+        self.masker = CausalMask(self.model.stroke, self.dt, "position" in sig)
+        self.masker.restart(float(t[0]), after_gap=False)
+        u, Y = engine_arrays({k: v[: j + 1] for k, v in sig.items()}, j + 1, self.model, self.null)
+        self.stage.start(Block(t[: j + 1], u, Y, np.zeros(j + 1, dtype=bool)))
+        self.cap = int(self.lookback_s / self.dt) + 1
+        self.hist = History(self.cap, len(self.stage.z))
+        self.iso_n = int(self.diag.rules.settings.isolation_window_s / self.dt)
+        self.near_n = int(NEAR_S / self.dt)
+        self.back_n = max(int(self.diag.rules.settings.pre_onset_s / self.dt), int(BASELINE_S / self.dt))
+        self.last_processed_t = float(t[0]) - self.dt
+        self.peak = {f"{n}:{k}": 0.0 for n in self.names for k in ("up", "down", "var")}
+        return self._process(t, sig)
+
+    def _process(self, t, sig) -> list[dict]:
+        events = []
+        step = max(1, self.cap // 4)  # the ring buffer always holds what an isolation looks back into
+        # Split at time gaps, then into pieces the ring buffer holds.
+        holes = np.flatnonzero(np.diff(np.concatenate([[self.last_processed_t], t])) > GAP_FACTOR * self.dt)
+        bounds = sorted(set([0, len(t)] + holes.tolist()))
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            if a in holes:
+                events.append(self._restart(float(t[a])))
+            for c in range(a, b, step):
+                d = min(b, c + step)
+                events += self._piece(t[c:d], {k: v[c:d] for k, v in sig.items()})
+        self.last_processed_t = float(t[-1])
+        return events
+
+    def _restart(self, t0: float) -> dict:
+        """A time gap: the filter starts again from the next readings (module docstring)."""
+        self.gaps.append((self.last_processed_t, t0))
+        self._restart_pending = True
+        self.masker.restart(t0, after_gap=True)
+        return {"event": "gap", "t": t0, "actuator": self.actuator, "from_s": self.last_processed_t, "to_s": t0}
+
+    def _piece(self, t, sig) -> list[dict]:
+        from .pipeline import engine_arrays
+
+        n = len(t)
+        u, Y = engine_arrays(sig, n, self.model, self.null)
+        if getattr(self, "_restart_pending", False):
+            self.stage.start(Block(t[:1], u[:1], Y[:1], np.zeros(1, dtype=bool)))
+            self._restart_pending = False
+        mask = self.masker.push(t, sig.get("position"), Y)
+        self.plaus.push(sig, self.model.p_atm)
+        x, zs, _, _ = self.stage.push(Block(t, u, Y, mask))
+        k0 = self.n
+        self.hist.append(t, u, Y, mask, zs)
+        self.n += n
+        self.t_end = float(t[-1])
+        if self.keep_traces:
+            self._traces.append([k0, t, sig, x, mask, None])
+        return self._evaluate(x, mask, k0)
+
+    # -- detection and the latch rule ------------------------------------------------------
+    def _cusum(self, x, mask, a, pos, end):
+        hits, peak, stats = self.cusum.push(x[pos:end], mask[pos:end], a, keep=self.keep_traces)
+        for (j, i), r in np.ndenumerate(peak):
+            key = f"{self.names[j]}:{('up', 'down', 'var')[i]}"
+            if r > self.peak[key]:
+                self.peak[key] = float(r)
+        if self.keep_traces:
+            self._traces.append([a, None, None, None, None, stats])
+        return hits
+
+    def _evaluate(self, x, mask, k0) -> list[dict]:
+        events = []
+        n = len(mask)
+        pos = 0
+        while pos < n:
+            a = k0 + pos
+            if self.state == ARMED:
+                hits = self._cusum(x, mask, a, pos, n)
+                if not hits:
+                    break
+                first = hits[0]
+                self.detections += 1
+                self.episode = Episode(first, [h for h in hits if h[3] - first[3] < self.near_n], first[3] + self.iso_n)
+                self.state = ISOLATING
+                events.append({"event": "detection", "t": self._time(first[3]), "actuator": self.actuator,
+                               "residual": first[0], "kind": first[1], "onset_s": self._time(first[2])})
+                if self.episode.due > k0 + n:
+                    break
+                pos = self.episode.due - k0
+                events += self._isolate()
+            elif self.state == ISOLATING:
+                end = min(n, self.episode.due - k0)
+                hits = self._cusum(x, mask, a, pos, end)
+                first = self.episode.first
+                self.episode.hits += [h for h in hits if h[3] - first[3] < self.near_n]
+                pos = end
+                if k0 + pos == self.episode.due:
+                    events += self._isolate()
+            elif self.state == HOLD:
+                end = min(n, self.rearm_at - k0)
+                pos = end
+                if k0 + pos == self.rearm_at:
+                    self.cusum.rearm(self.rearm_at)
+                    self.state = ARMED
+            else:  # LATCHED
+                break
+        return events
+
+    def _time(self, k: int) -> float:
+        if k >= self.hist.oldest:
+            return float(self.hist.t[k % self.cap])
+        return float("nan")
+
+    def _isolate(self, at_close: bool = False) -> list[dict]:
+        """Fit the candidate faults over the (possibly clipped) window and apply the latch rule."""
+        from .pipeline import Detection, Prepared
+
+        ep = self.episode
+        self.episode = None
+        self.isolated = True
+        end = min(ep.due, self.hist.end)
+        name, kind, onset, alarm = ep.first
+        lo, block, zs = self.hist.slice(onset - self.back_n, end)
+        rel = lambda h: Detection(h[0], h[1], max(h[2] - lo, 0), h[3] - lo)  # noqa: E731
+        first = rel(ep.first)
+        prep = Prepared(block, self.dt, self.channels, {}, self.null)
+        finding = self.diag._isolate(prep, self.stage.gen, zs, first, [rel(h) for h in ep.hits])
+        events = []
+        if finding is None and not self.findings and self.error is None:
+            self.error, _ = self.diag.mismatch_message(first, block.t, self.t_first, self.channels)
+            self.state = LATCHED
+            return [{"event": "mismatch", "t": float(block.t[first.alarm]), "actuator": self.actuator, "message": self.error}]
+        if finding is None:
+            self.unexplained += 1
+            self._hold(end, repeat=True)
+            return events
+        key = (finding.cls, finding.component, finding.kind)
+        if any((f.cls, f.component, f.kind) == key for f in self.findings):
+            self._hold(end, repeat=True)
+            return events
+        if not self.findings and self.detections == 1:
+            _, from_start = self.diag.mismatch_message(first, block.t, self.t_first, self.channels)
+            if from_start:
+                finding.evidence.append("the residuals are out of range from the start of the log: a fault present before "
+                                        "the log began, or a rig file that does not describe this machine")
+        self.findings.append(finding)
+        self.repeats = 0
+        self._hold(end, repeat=False)
+        events.append({"event": "alarm", "t": finding.detected_s, "actuator": self.actuator, "file": self.file,
+                       **finding.to_json()})
+        return events
+
+    def _hold(self, end: int, repeat: bool) -> None:
+        if repeat:
+            self.repeats += 1
+        wait = min(self.iso_n * (2 ** self.repeats - 1) if repeat else 0, self.cap)
+        self.rearm_at = end + wait
+        if wait == 0:
+            self.cusum.rearm(end)
+            self.state = ARMED
+        else:
+            self.state = HOLD
+
+    # -- the end ----------------------------------------------------------------------------
+    def snapshot(self) -> dict:
+        """What a dashboard shows; the peak ratios are those since the last snapshot."""
+        peak, self.peak = self.peak, {k: 0.0 for k in self.peak}
+        f = self.findings[-1] if self.findings else None
+        return {"actuator": self.actuator, "state": self.state, "samples": self.n, "t": self.t_last,
+                "finding": f, "error": self.error, "peak": peak, "out_of_order": self.out_of_order,
+                "gaps": len(self.gaps), "detections": self.detections}
+
+    def close(self) -> ActuatorResult:
+        """Finish: isolate a pending alarm over its clipped window, and the actuator's result."""
+        if not self.started and self._pending:
+            self._start(at_close=True)
+        if self.started and self.state == ISOLATING:
+            self._isolate(at_close=True)
+        n = self.n
+        res = ActuatorResult(file=self.file, actuator=self.actuator, status="healthy", channels=self.channels,
+                             duration_s=(self.t_end - self.t_first) if n else 0.0, samples=n,
+                             metadata=self.metadata)
+        if self.started:
+            res.masked_fraction = float(sum(self.masker.counts.values())) / n if n else 0.0
+            res.masked_reasons = self.masker.reasons(n)
+        self.diag.coverage(res, self.channels)
+        from .pipeline import plausibility_from
+
+        res.notes += plausibility_from(self.plaus, self.model)
+        if not self.diag.calibration.calibrated:
+            res.notes.append("thresholds are not calibrated for this rig: run `pneudiag fit` on healthy logs "
+                             "(defaults are conservative and may miss small faults)")
+        if self.out_of_order:
+            res.notes.append(f"{self.out_of_order} samples dropped: their time was not after the sample before")
+        if self.gaps:
+            res.notes.append(f"the filter restarted after {len(self.gaps)} time gap(s), the first at "
+                             f"{self.gaps[0][0]:.3f}-{self.gaps[0][1]:.3f} s")
+        if self.started:
+            res.generators = [self.stage.gen.name]
+            if self.isolated:
+                from .bank import ObserverBank
+                from .parity import ParityResidual
+
+                res.generators += [ObserverBank.name, ParityResidual.name]
+        if self.keep_traces and self.started:
+            res.traces = self._build_traces()
+        if self.error is not None:
+            res.status, res.error = "error", self.error
+        elif self.findings:
+            res.status, res.faults = "faulty", list(self.findings)
+        return res
+
+    def _build_traces(self) -> Traces:
+        rows = [r for r in self._traces if r[1] is not None]
+        t = np.concatenate([r[1] for r in rows])
+        sig = {ch: np.concatenate([r[2][ch] for r in rows]) for ch in self.channels}
+        x = np.concatenate([r[3] for r in rows])
+        mask = np.concatenate([r[4] for r in rows])
+        g = np.zeros((len(t), len(self.names), 3))
+        for r in self._traces:
+            if r[5] is not None:
+                g[r[0]: r[0] + len(r[5])] = r[5]  # a stretch run again after a re-arm overwrites
+        stats = {f"{nm}:{k}": g[:, j, i] for j, nm in enumerate(self.names) for i, k in enumerate(("up", "down", "var"))}
+        thresholds = {k: self.diag.calibration.norm(k.split(":")[0]).threshold(k.split(":")[1]) for k in stats}
+        return Traces(t, sig, {nm: x[:, j] for j, nm in enumerate(self.names)}, stats, thresholds, mask)
+
+
+def monitor_log(diagnoser, act: ActuatorLog, **kw) -> Monitor:
+    return Monitor(diagnoser, act.name, act.channels, **kw)

@@ -1,0 +1,208 @@
+"""The engine's steps as stages with explicit state, fed chunk by chunk.
+
+`analyze` pushes a whole log (or a file's row batches) and `watch` a stream's micro-batches
+through the same stages (engine.monitor), so the chunking never changes a result:
+
+- ``CausalMask``: where the model is not trusted (filter start-up, end-stop contact held
+  ``END_STOP_DILATE_S`` after the contact ends, samples with no sensor reading). Causal: a
+  sample's mask depends on it and on earlier samples only.
+- ``ResidualStage``: the Kalman filter (kalman.KalmanResidual's compiled kernel), continued
+  from the state (z, P) the previous chunk ended in, then the Diagnoser's normalisation.
+- ``CusumStage``: the CUSUMs of evaluate.cusum_run continued from their state, and the first
+  crossing of each statistic since the stage was last re-armed, with its onset (the last
+  sample the statistic was zero, as evaluate.first_alarm).
+- ``Plausibility``: the running counts behind pipeline.plausibility_notes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .evaluate import K_MEAN, K_VAR, KINDS, cusum_run
+
+END_STOP_MARGIN_M = 1e-3  # closer than this to an end is contact: the model's stops are idealised
+END_STOP_DILATE_S = 0.05
+MAX_PISTON_SPEED_M_PER_S = 5.0  # faster than any pneumatic piston: a jump this big is the sensor
+WARMUP_S = 0.5  # the filter's initial transient (its slowest healthy mode settles within it)
+
+
+@njit(cache=True)
+def _contact_causal(x, stroke, dt, hold, state):
+    """End-stop contact of each sample, and the contact held ``hold`` samples after it ends.
+
+    state (4,): previous reading, previous sample near an end (0/1), whether the current
+    stretch near an end began by moving (0/1), samples since the last contact. A stretch near
+    an end counts as contact only if the position got there by moving, not by jumping (a
+    dropout reading zero is no contact); NaN readings are never near an end.
+    """
+    n = x.shape[0]
+    contact = np.zeros(n, dtype=np.bool_)
+    held = np.zeros(n, dtype=np.bool_)
+    prev, prev_near, moved, since = state[0], state[1] > 0.5, state[2] > 0.5, state[3]
+    lim = MAX_PISTON_SPEED_M_PER_S * dt
+    for i in range(n):
+        xi = x[i]
+        near = (xi < END_STOP_MARGIN_M) or (xi > stroke - END_STOP_MARGIN_M)
+        if near and not prev_near:
+            moved = not (abs(xi - prev) > lim)
+        c = near and moved
+        if c:
+            since = 0.0
+        else:
+            since += 1.0
+        contact[i] = c
+        held[i] = since <= hold
+        prev, prev_near = xi, near
+    state[0], state[1], state[2], state[3] = prev, 1.0 if prev_near else 0.0, 1.0 if moved else 0.0, since
+    return contact, held
+
+
+class CausalMask:
+    """Where the model is not trusted, sample by sample; counts of why, for the report."""
+
+    def __init__(self, stroke: float, dt: float, has_position: bool):
+        self.stroke, self.dt, self.has_position = stroke, dt, has_position
+        self.hold = max(1, int(END_STOP_DILATE_S / dt))
+        self._state = np.array([np.nan, 0.0, 0.0, 1e18])
+        self.t_start: float | None = None  # start of the current filter run (log start, or after a time gap)
+        self.counts = {"filter start-up": 0, "end-stop contact": 0, "missing samples": 0, "time gap": 0}
+        self.restarted = False  # the current warm-up follows a time gap
+
+    def restart(self, t0: float, after_gap: bool) -> None:
+        self.t_start, self.restarted = t0, after_gap
+
+    def push(self, t: np.ndarray, x: np.ndarray | None, Y: np.ndarray) -> np.ndarray:
+        warm = t - self.t_start < WARMUP_S
+        mask = warm.copy()
+        self.counts["time gap" if self.restarted else "filter start-up"] += int(warm.sum())
+        if x is not None:
+            if self.restarted and not warm.all():
+                self.restarted = False
+            _, held = _contact_causal(np.ascontiguousarray(x, dtype=np.float64), self.stroke, self.dt, self.hold, self._state)
+            self.counts["end-stop contact"] += int((held & ~mask).sum())
+            mask |= held
+        elif self.restarted and not warm.all():
+            self.restarted = False
+        gap = ~np.isfinite(Y).any(axis=1)
+        self.counts["missing samples"] += int((gap & ~mask).sum())
+        mask |= gap
+        return mask
+
+    def reasons(self, n: int) -> dict[str, float]:
+        return {k: v / n for k, v in self.counts.items() if v > 0 and n > 0}
+
+
+class ResidualStage:
+    """The Kalman residuals of one actuator, normalised, continued across chunks."""
+
+    def __init__(self, diagnoser, dt: float, present):
+        from .kalman import KalmanResidual
+
+        self.diagnoser = diagnoser
+        self.gen = KalmanResidual(diagnoser.model, dt, present, diagnoser.calibration.tuning)
+        self.names = self.gen.residual_names
+        self.z: np.ndarray | None = None
+        self.P: np.ndarray | None = None
+
+    def start(self, block) -> None:
+        """(Re)initialise the filter from the first finite readings of ``block``."""
+        from .kalman import initial_state
+
+        self.z, self.P = initial_state(self.diagnoser.model, block)
+
+    def push(self, block):
+        """Normalised residuals (n, m), prior states (n, 5), raw innovations and their variances."""
+        innov, svar, _, _, zs, self.z, self.P = self.gen.run_full(block, self.z, self.P)
+        return self.diagnoser.normalise(self.gen, innov, svar), zs, innov, svar
+
+
+@njit(cache=True)
+def _cusum_block(x, mask, k_mean, k_var, g, h, last_zero, fired, k0, keep):
+    """cusum_run over every residual column from state g (m, 3); first crossings since re-arm.
+
+    last_zero (m, 3): absolute index of the latest sample each statistic was <= 0 (-1: none
+    yet); fired (m, 3): crossed since re-arm. Returns the crossings (m, 3, 2) as absolute
+    (onset, alarm) indices (-1 where none in this chunk), the peak ratio g / h (m, 3), and the
+    statistics (n, m, 3) when ``keep`` (for plots).
+    """
+    n, m = x.shape
+    cross = np.full((m, 3, 2), -1, dtype=np.int64)
+    peak = np.zeros((m, 3))
+    stats = np.empty((n if keep else 0, m, 3))
+    for j in range(m):
+        out, gj = cusum_run(x[:, j], mask, k_mean, k_var, g[j].copy())
+        for i in range(3):
+            lz = last_zero[j, i]
+            hi = h[j, i]
+            pk = 0.0
+            for k in range(n):
+                s = out[k, i]
+                if s <= 0.0:
+                    lz = k0 + k
+                elif s > hi and not fired[j, i]:
+                    fired[j, i] = True
+                    cross[j, i, 0] = lz + 1
+                    cross[j, i, 1] = k0 + k
+                if s > pk:
+                    pk = s
+                if keep:
+                    stats[k, j, i] = s
+            last_zero[j, i] = lz
+            peak[j, i] = pk / hi
+        g[j, :] = gj
+    return cross, peak, stats
+
+
+class CusumStage:
+    """Three CUSUMs per residual (evaluate.cusum_run), their state and their first crossings."""
+
+    def __init__(self, names: list[str], calibration):
+        self.names = list(names)
+        m = len(self.names)
+        self.h = np.array([[calibration.norm(n).threshold(k) for k in KINDS] for n in self.names]).reshape(m, 3)
+        self.g = np.zeros((m, 3))
+        self.last_zero = np.full((m, 3), -1, dtype=np.int64)
+        self.fired = np.zeros((m, 3), dtype=np.bool_)
+
+    def push(self, x: np.ndarray, mask: np.ndarray, k0: int, keep: bool = False):
+        """[(residual, kind, onset, alarm)] first crossings in this chunk (absolute indices,
+        ordered by alarm then onset), peak ratios (m, 3) and the statistics (n, m, 3) if ``keep``."""
+        x = np.ascontiguousarray(x, dtype=np.float64).reshape(len(mask), len(self.names))
+        cross, peak, stats = _cusum_block(x, np.ascontiguousarray(mask), K_MEAN, K_VAR, self.g, self.h,
+                                          self.last_zero, self.fired, k0, keep)
+        hits = []
+        for j, i in zip(*np.nonzero(cross[:, :, 1] >= 0)):
+            hits.append((self.names[j], KINDS[i], int(cross[j, i, 0]), int(cross[j, i, 1])))
+        hits.sort(key=lambda d: (d[3], d[2]))
+        return hits, peak, stats
+
+    def rearm(self, k: int) -> None:
+        """Restart every statistic at zero from sample k on (the latch rule, engine.monitor)."""
+        self.g[:] = 0.0
+        self.last_zero[:] = k - 1
+        self.fired[:] = False
+
+
+class Plausibility:
+    """Running counts for pipeline.plausibility_notes: readings no healthy rig gives."""
+
+    def __init__(self):
+        self.n: dict[str, int] = {}
+        self.low: dict[str, int] = {}
+        self.max: dict[str, float] = {}
+        self.min: dict[str, float] = {}
+
+    def push(self, signals: dict[str, np.ndarray], p_atm: float) -> None:
+        for ch in ("pressure_p", "pressure_n", "supply_pressure", "position"):
+            if ch not in signals:
+                continue
+            v = signals[ch]
+            v = v[np.isfinite(v)]
+            if not len(v):
+                self.n.setdefault(ch, 0)
+                continue
+            self.n[ch] = self.n.get(ch, 0) + len(v)
+            self.low[ch] = self.low.get(ch, 0) + int((v < 0.5 * p_atm).sum())
+            self.max[ch] = max(self.max.get(ch, -np.inf), float(v.max()))
+            self.min[ch] = min(self.min.get(ch, np.inf), float(v.min()))
