@@ -142,6 +142,13 @@ def rig_from_dict(data: dict, path: str = "<rig>") -> Rig:
     calibration = data.get("calibration", {})
     if not isinstance(calibration, dict):
         raise RigError(path, "calibration", "must be a table ([calibration])")
+    if calibration:
+        from .engine.calibration import Calibration
+
+        try:
+            Calibration.from_dict(calibration)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise RigError(path, "calibration", f"unusable: {exc} (run `pneudiag fit` again)") from None
     rig = Rig(name=data.get("name", Path(path).stem), description=data.get("description", ""),
               calibration=calibration, **sections)
     if valve_gain is not None:

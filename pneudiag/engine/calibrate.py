@@ -10,52 +10,127 @@ actuator as a whole meets it. The operating hours are the unmasked time.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
+from dataclasses import replace
 
 import numpy as np
 
 from ..logdata import ActuatorLog
 from ..model.params import Rig
 from .calibration import Calibration
-from .evaluate import DEFAULT_FALSE_ALARM_HOURS, K_MEAN, K_VAR, KINDS, ChannelNorm, calibrate_threshold, cusum_run, excursion_peaks
+from .evaluate import (DEFAULT_FALSE_ALARM_HOURS, K_MEAN, K_VAR, KINDS, MAX_TAIL_SHAPE, ChannelNorm, calibrate_threshold,
+                       cusum_run, excursion_peaks)
 from .generator import FilterTuning
+from .kalman import KalmanResidual
+from .modelerror import DEFAULT_ORDER, ErrorMap, Whitener, fit_error_map
 from .pipeline import Diagnoser, prepare
 from .rules import load_rules
 
 MIN_HOURS_WARNING = 0.5
 
 
+FLOW_ERRORS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
+FORCE_ERRORS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
+
+
+def choose_model_error(model, preps, tuning: FilterTuning) -> FilterTuning:
+    """The relative flow and force errors (FilterTuning.flow_error, force_error) that make the
+    healthy logs most likely: the summed log-likelihood of the detection filter's innovations
+    (maximum likelihood of the noise model, the textbook way to tune a Kalman filter's
+    noise), over a grid, one coordinate at a time. Given ones (non-zero) are kept."""
+    if tuning.flow_error or tuning.force_error:
+        return tuning
+
+    def loglik(t: FilterTuning) -> float:
+        total = 0.0
+        for prep in preps:
+            gen = KalmanResidual(model, prep.dt, prep.block.present, t)
+            ll = gen.run_full(prep.block)[3]
+            total += float(np.sum(ll[~prep.block.mask]))
+        return total
+
+    best, best_ll = tuning, loglik(tuning)
+    for _ in range(2):
+        for field, grid in (("flow_error", FLOW_ERRORS), ("force_error", FORCE_ERRORS)):
+            for value in grid:
+                cand = replace(best, **{field: value})
+                if cand == best:
+                    continue
+                ll = loglik(cand)
+                if ll > best_ll:
+                    best, best_ll = cand, ll
+    return best
+
+
 def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *,
               false_alarm_hours: float = DEFAULT_FALSE_ALARM_HOURS, tuning: FilterTuning | None = None,
-              source: str = "pneudiag fit", progress: Callable[[str], None] | None = None) -> tuple[Calibration, list[str]]:
-    """A calibration from healthy ``logs`` (name, actuator log, valve null or None), and notes."""
-    base = Calibration(tuning=tuning or FilterTuning(), false_alarm_hours=false_alarm_hours, source=source)
+              source: str = "pneudiag fit", progress: Callable[[str], None] | None = None,
+              error_map: bool = True, ar_order: int = DEFAULT_ORDER,
+              max_tail_shape: float | None = None, model_error: bool = True) -> tuple[Calibration, list[str]]:
+    """A calibration from healthy ``logs`` (name, actuator log, valve null or None), and notes.
+
+    ``model_error``: choose the detection filter's relative flow and force errors on these logs
+    (``choose_model_error``) unless ``tuning`` is given with them set.
+
+    ``error_map``: learn each residual's systematic model error, scale and colour on these logs
+    and take them out before the CUSUMs (engine.modelerror); ``ar_order`` is the whitening
+    filter's order. ``max_tail_shape`` caps the generalised Pareto shape of the threshold
+    extrapolation (engine.evaluate; default: 0 with the map, whose output is close to white and
+    Gaussian, so an exponential tail; MAX_TAIL_SHAPE without it)."""
+    logs = list(logs)
+    tuning = tuning or FilterTuning()
+    if model_error:
+        model = Diagnoser(rig, load_rules(), Calibration(tuning=tuning), keep_traces=False).model
+        preps = [prepare(act, model, null_v) for _, act, null_v in logs]
+        tuning = choose_model_error(model, preps, tuning)
+    base = Calibration(tuning=tuning, false_alarm_hours=false_alarm_hours, source=source)
     diag = Diagnoser(rig, load_rules(), base, keep_traces=False)
-    raw: dict[str, list[np.ndarray]] = {}
+    per_log = []  # (names, raw residuals, prior states, commanded opening, mask)
     seconds = 0.0
-    per_log = []
     for name, act, null_v in logs:
         if progress:
             progress(name)
         prep = prepare(act, diag.model, null_v)
-        gen, x, *_ = diag.residuals(prep)  # normalised by the uncalibrated defaults: mean 0, std 1
-        per_log.append((gen.residual_names, x, prep.block.mask))
-        for j, rname in enumerate(gen.residual_names):
-            raw.setdefault(rname, []).append(x[~prep.block.mask, j])
+        gen, r, zs, *_ = diag.residuals(prep)  # normalised by the uncalibrated defaults: mean 0, std 1
+        per_log.append((gen, r, zs, prep.block.u_open, prep.block.mask))
         seconds += float((~prep.block.mask).sum()) * prep.dt
-    notes = []
     if not per_log:
         return base, ["no healthy data to calibrate on"]
-    norms = {}
-    for rname, chunks in raw.items():
-        values = np.concatenate(chunks)
+    notes = []
+    names = sorted({n for gen, *_ in per_log for n in gen.residual_names})
+    maps: dict[str, ErrorMap] = {}
+    if error_map:
+        feats = [Whitener(diag.model, [None] * len(gen.residual_names), gen.F).features(zs, u)
+                 for gen, r, zs, u, mask in per_log]
+        for rname in names:
+            rows = [(r[:, gen.residual_names.index(rname)], f, mask) for (gen, r, zs, u, mask), f in zip(per_log, feats)
+                    if rname in gen.residual_names]
+            emap = fit_error_map([a for a, _, _ in rows], [f[0] for _, f, _ in rows], [f[1] for _, f, _ in rows],
+                                 [~m & np.isfinite(a) for a, _, m in rows], ar_order)
+            if emap is not None:
+                maps[rname] = emap
+    # the residuals as detection will see them: through the maps, else normalised by mean and std
+    x_logs = []
+    norms: dict[str, ChannelNorm] = {}
+    for rname in names:
+        if rname in maps:
+            norms[rname] = ChannelNorm(error_map=maps[rname])
+            continue
+        values = np.concatenate([r[~mask, gen.residual_names.index(rname)] for gen, r, zs, u, mask in per_log
+                                 if rname in gen.residual_names])
         values = values[np.isfinite(values)]
         norms[rname] = ChannelNorm(mean=float(np.mean(values)), std=float(np.std(values)) or 1.0)
+    for gen, r, zs, u, mask in per_log:
+        x = np.empty_like(r)
+        for j, rname in enumerate(gen.residual_names):
+            n = norms[rname]
+            x[:, j] = (r[:, j] - n.mean) / n.std
+        w = Whitener(diag.model, [norms[n].error_map for n in gen.residual_names], gen.F)
+        x_logs.append((gen.residual_names, w.push(x, zs, u, mask) if w.any else x, mask))
     hours = seconds / 3600.0
     peaks: dict[tuple[str, str], list[np.ndarray]] = {}
-    for rnames, x, mask in per_log:
+    for rnames, x, mask in x_logs:
         for j, rname in enumerate(rnames):
-            n = norms[rname]
-            g, _ = cusum_run((x[:, j] - n.mean) / n.std, mask, K_MEAN, K_VAR, np.zeros(3))
+            g, _ = cusum_run(x[:, j], mask, K_MEAN, K_VAR, np.zeros(3))
             for i, kind in enumerate(KINDS):
                 peaks.setdefault((rname, kind), []).append(excursion_peaks(g[:, i]))
     # The budget is the actuator's: any of its statistics may raise the one false alarm per
@@ -63,7 +138,8 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     # which only makes it conservative).
     per_statistic_hours = false_alarm_hours * len(peaks)
     for (rname, kind), chunks in peaks.items():
-        h = calibrate_threshold(np.concatenate(chunks), hours, per_statistic_hours)
+        shape = max_tail_shape if max_tail_shape is not None else (0.0 if rname in maps else MAX_TAIL_SHAPE)
+        h = calibrate_threshold(np.concatenate(chunks), hours, per_statistic_hours, max_shape=shape)
         setattr(norms[rname], f"h_{kind}", h)
     if hours < MIN_HOURS_WARNING:
         notes.append(f"only {hours * 60:.0f} min of healthy operation: thresholds for one false alarm per "

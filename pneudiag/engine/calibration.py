@@ -38,7 +38,8 @@ class Calibration:
             "schema": SCHEMA, "source": self.source, "false_alarm_hours": self.false_alarm_hours,
             "healthy_hours": self.healthy_hours,
             "tuning": {"q_pressure": t.q_pressure, "q_position": t.q_position, "q_velocity": t.q_velocity, "q_spool": t.q_spool,
-                       "q_velocity_isolation": t.q_velocity_isolation},
+                       "q_velocity_isolation": t.q_velocity_isolation, "flow_error": t.flow_error,
+                       "force_error": t.force_error},
             "residuals": {name: n.to_dict() for name, n in sorted(self.norms.items())},
         }
 

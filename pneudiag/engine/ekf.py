@@ -186,6 +186,28 @@ def _sequential_update(k, z, zp, Pk, hs, hidx, hcnt, innov, r, nis, loglik, ph, 
                 Pk[j, i] = Pk[i, j]
 
 
+@njit(cache=True, inline="always")
+def _relative_errors(q, nz):
+    """The model's relative errors, carried in q after the states' spectral densities (absent: 0):
+    of the chamber flows (eps_p^2) and of the force balance (eps_a^2)."""
+    if q.shape[0] >= nz + 2:
+        return q[nz], q[nz + 1]
+    return 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def _flow_noise(q, rel_p, dpp, dpn, h, qk, nz):
+    """qk = q with the chambers' flow-model error, a fraction eps_p of the predicted change of
+    each pressure over the step h: variance eps_p^2 (dP/dt h)^2, i.e. a density eps_p^2 (dP/dt)^2 h.
+    The flow law of a real valve is never the model's (ISO 6358 critical ratio, lap, flow gain
+    over the opening): its error scales with the flow, so the filter trusts its prediction less
+    in a fast stroke than at rest, and its innovations keep one scale across regimes."""
+    for i in range(nz):
+        qk[i] = q[i]
+    qk[0] += rel_p * dpp * dpp * h
+    qk[1] += rel_p * dpn * dpn * h
+
+
 @njit(cache=True)
 def _propagate(Pk, Ad, q, dt, tmp, nz):
     """P = Ad (P + Q dt/2) Ad' + Q dt/2 (P symmetric): the trapezoidal rule for the process
@@ -232,6 +254,9 @@ def _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_in
     X, X2, X3, X4, B = np.empty((nz, nz)), np.empty((nz, nz)), np.empty((nz, nz)), np.empty((nz, nz)), np.empty((nz, nz))
     g, gx, g2, g3, g4, b, t = (np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz),
                                np.empty(nz))
+    rel_p, rel_a = _relative_errors(q, nz)
+    qk = np.empty(nz)
+    rk = r.copy()
     for k in range(n):
         for i in range(nz):
             zs[k, i] = z[i]
@@ -247,13 +272,15 @@ def _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_in
                     continue
                 yhat = _measure_into(zp, P, F, F0, c, hyp_kind, hyp_index, Fp, hs)
                 innov[k, c] = Y[k, c] - yhat
+                if c == 3:
+                    rk[3] = r[3] + rel_a * yhat * yhat
                 m = 0
                 for j in range(nz):
                     if hs[c, j] != 0.0:
                         hidx[c, m] = j
                         m += 1
                 hcnt[c] = m
-                s_ii = r[c]
+                s_ii = rk[c]
                 for ii in range(m):
                     i = hidx[c, ii]
                     acc = 0.0
@@ -261,7 +288,7 @@ def _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_in
                         acc += Pk[i, hidx[c, jj]] * hs[c, hidx[c, jj]]
                     s_ii += hs[c, i] * acc
                 svar[k, c] = s_ii
-            _sequential_update(k, z, zp, Pk, hs, hidx, hcnt, innov, r, nis, loglik, ph, nz)
+            _sequential_update(k, z, zp, Pk, hs, hidx, hcnt, innov, rk, nis, loglik, ph, nz)
         clamp(z, P)
         _model_into(z, u_open[k], P, F0, hyp_kind, hyp_index, half_range, A, f, F, Fp, A4, dfds, f4, A5, f5)
         discretise_ws(A, f, dt, scale, Ad, step, M, E, X, X2, X3, X4, B, tmp, g, gx, g2, g3, g4, b, t)
@@ -275,7 +302,8 @@ def _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_in
             for i in range(nz):
                 z[i] += step[i]
             clamp(z, P)
-            _propagate(Pk, Ad, q, h, tmp, nz)
+            _flow_noise(q, rel_p, step[0] / h, step[1] / h, h, qk, nz)
+            _propagate(Pk, Ad, qk, h, tmp, nz)
             Pk[3, 3] += reversal_variance(v0, z[3], P, F, h)
 
 
@@ -310,6 +338,9 @@ def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis
             R[i, j] = scale[j] / scale[i] * dt
             Ri[i, j] = scale[i] / scale[j]
     unit = (2, 0, 1)  # the state each of position, pressure_p, pressure_n measures
+    rel_p, rel_a = _relative_errors(q, NZ)
+    qk = np.empty(NZ)
+    ra = r[3]
     for k in range(n):
         for i in range(NZ):
             zs[k, i] = z[i]
@@ -327,7 +358,8 @@ def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis
                 else:
                     yhat = _accel_row(zp, P, F0, F0, HYP_NONE, -1, F0, H1, 0)
                     innov[k, c] = Y[k, c] - yhat
-                    s_ii = r[c]
+                    ra = r[3] + rel_a * yhat * yhat
+                    s_ii = ra
                     for i in range(NZ):
                         acc = 0.0
                         for j in range(NZ):
@@ -346,7 +378,7 @@ def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis
                     s = r[c] + ph[j0]
                     e -= z[j0] - zp[j0]
                 else:
-                    s = r[c]
+                    s = ra
                     for i in range(NZ):
                         acc = 0.0
                         for j in range(NZ):
@@ -383,7 +415,8 @@ def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis
             for i in range(NZ):
                 for j in range(NZ):
                     Ad[i, j] = E[i, j] * Ri[i, j]
-            _propagate5(Pk, Ad, q, h, tmp)
+            _flow_noise(q, rel_p, g[0] * scale[0], g[1] * scale[1], h, qk, NZ)
+            _propagate5(Pk, Ad, qk, h, tmp)
             Pk[3, 3] += reversal_variance(v0, z[3], P, F0, h)
 
 

@@ -33,6 +33,8 @@ import numpy as np
 from numba import njit
 from scipy import stats
 
+from .modelerror import ErrorMap
+
 K_MEAN = 0.5  # detects a mean shift of ~1 sigma fastest
 K_VAR = 1.5  # detects a variance ratio of ~2.5 and more
 KINDS = ("up", "down", "var")
@@ -65,23 +67,31 @@ def cusum_run(x, mask, k_mean, k_var, g0, clip=6.0):
 
 @dataclass
 class ChannelNorm:
-    """How one residual channel looked on healthy data, and its thresholds."""
+    """How one residual channel looked on healthy data, and its thresholds.
+
+    With an ``error_map`` (engine.modelerror) the channel's systematic model error, its scale
+    and its colour are taken out before the CUSUMs; mean and std then stay 0 and 1."""
 
     mean: float = 0.0
     std: float = 1.0
     h_up: float = 25.0
     h_down: float = 25.0
     h_var: float = 60.0
+    error_map: ErrorMap | None = None
 
     def threshold(self, kind: str) -> float:
         return {"up": self.h_up, "down": self.h_down, "var": self.h_var}[kind]
 
     def to_dict(self) -> dict:
-        return {"mean": self.mean, "std": self.std, "h_up": self.h_up, "h_down": self.h_down, "h_var": self.h_var}
+        d = {"mean": self.mean, "std": self.std, "h_up": self.h_up, "h_down": self.h_down, "h_var": self.h_var}
+        if self.error_map is not None:
+            d["error_map"] = self.error_map.to_dict()
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "ChannelNorm":
-        return cls(**{k: float(d[k]) for k in ("mean", "std", "h_up", "h_down", "h_var") if k in d})
+        emap = ErrorMap.from_dict(d["error_map"]) if "error_map" in d else None
+        return cls(**{k: float(d[k]) for k in ("mean", "std", "h_up", "h_down", "h_var") if k in d}, error_map=emap)
 
 
 def excursion_peaks(stat: np.ndarray) -> np.ndarray:
@@ -97,21 +107,22 @@ def excursion_peaks(stat: np.ndarray) -> np.ndarray:
 MAX_TAIL_SHAPE = 0.5
 
 
-def tail_fit(exceedances: np.ndarray) -> tuple[float, float]:
-    """(shape xi, scale sigma) of a generalised Pareto fit to exceedances, xi in [0, MAX_TAIL_SHAPE]."""
+def tail_fit(exceedances: np.ndarray, max_shape: float = MAX_TAIL_SHAPE) -> tuple[float, float]:
+    """(shape xi, scale sigma) of a generalised Pareto fit to exceedances, xi in [0, max_shape]."""
     mean = max(float(np.mean(exceedances)), 1e-3)
-    if len(exceedances) < 10 or float(np.ptp(exceedances)) <= 0.0:
+    if len(exceedances) < 10 or float(np.ptp(exceedances)) <= 0.0 or max_shape <= 0.0:
         return 0.0, mean  # too few to tell a shape: exponential
     xi, _, sigma = stats.genpareto.fit(exceedances, floc=0.0)
     if not np.isfinite(xi) or xi <= 0.0:
         return 0.0, mean  # exponential: its maximum-likelihood scale is the mean
-    if xi > MAX_TAIL_SHAPE:
-        _, _, sigma = stats.genpareto.fit(exceedances, f0=MAX_TAIL_SHAPE, floc=0.0)
-        xi = MAX_TAIL_SHAPE
+    if xi > max_shape:
+        _, _, sigma = stats.genpareto.fit(exceedances, f0=max_shape, floc=0.0)
+        xi = max_shape
     return float(xi), max(float(sigma), 1e-3)
 
 
-def calibrate_threshold(peaks: np.ndarray, hours: float, false_alarm_hours: float = DEFAULT_FALSE_ALARM_HOURS) -> float:
+def calibrate_threshold(peaks: np.ndarray, hours: float, false_alarm_hours: float = DEFAULT_FALSE_ALARM_HOURS,
+                        max_shape: float = MAX_TAIL_SHAPE) -> float:
     """The threshold giving one false alarm per ``false_alarm_hours`` (see the module docstring)."""
     if hours <= 0 or len(peaks) == 0:
         return MIN_THRESHOLD
@@ -119,7 +130,7 @@ def calibrate_threshold(peaks: np.ndarray, hours: float, false_alarm_hours: floa
     n_tail = min(max(50, int(0.05 * len(peaks))), len(peaks))
     tail = peaks[-n_tail:]
     u = float(tail[0])
-    xi, sigma = tail_fit(tail[1:] - u)
+    xi, sigma = tail_fit(tail[1:] - u, max_shape)
     # return level: the u + x passed once per false_alarm_hours, given n_tail / hours pass u
     ratio = max(n_tail / hours * false_alarm_hours, 1.0)
     h = u + (sigma * math.log(ratio) if xi == 0.0 else sigma / xi * (ratio**xi - 1.0))

@@ -45,6 +45,12 @@ class FilterTuning:
     # `python benchmarks/detection.py --q-velocity-isolation 1e-5` against the default: class
     # right 96 % against 99 % of all detected nominal faults (BENCHMARKS.md).
     q_velocity_isolation: float = 4e-3
+    # The model's relative errors (fractions): of the chamber flows (the pressures' predicted
+    # change, ekf._flow_noise) and of the predicted acceleration (added to the accelerometer's
+    # variance). 0 for a model that is the plant; `calibrate` chooses them on healthy logs by
+    # the innovations' likelihood. Only the detection filter uses them (kalman.KalmanResidual).
+    flow_error: float = 0.0
+    force_error: float = 0.0
 
     def for_isolation(self) -> "FilterTuning":
         """The tuning of the isolation filters, observer bank and parity residuals."""
@@ -52,6 +58,10 @@ class FilterTuning:
 
     def vector(self) -> np.ndarray:
         return np.array([self.q_pressure, self.q_pressure, self.q_position, self.q_velocity, self.q_spool])
+
+    def with_model_error(self) -> np.ndarray:
+        """``vector()`` and, after it, the relative errors squared (ekf._relative_errors)."""
+        return np.concatenate([self.vector(), [self.flow_error**2, self.force_error**2]])
 
 
 def measurement_variances(model: ActuatorModel) -> np.ndarray:

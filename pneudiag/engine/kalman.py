@@ -48,7 +48,7 @@ class KalmanResidual:
                  exclude: str | None = None, faults=HEALTHY):
         self.model, self.dt, self.tuning = model, dt, tuning
         self.used = np.array([bool(p) and ch != exclude for ch, p in zip(SENSORS, present)])
-        self.q, self.r = tuning.vector(), measurement_variances(model)
+        self.q, self.r = tuning.with_model_error(), measurement_variances(model)
         self.F = faults.vector()
         self.scale = scale_vector()
         prefix = self.name if exclude is None else f"bank.no_{exclude}"
@@ -76,9 +76,11 @@ class KalmanResidual:
         kf = KalmanFilter(dim_x=NZ, dim_z=int(self.used.sum()))
         kf.x = z0.reshape(-1, 1).copy()
         kf.P = P0.copy()
-        kf.Q = np.diag(self.q * self.dt)
+        q = self.q[:NZ]
+        kf.Q = np.diag(q * self.dt)
+        self._rel_p, self._rel_a = self.q[NZ], self.q[NZ + 1]  # ekf._relative_errors
         # Q h/2 for a sample predicted in n pieces (h = dt / n), trapezoidal rule (ekf._propagate)
-        self._half_q = [None] + [np.diag(0.5 * self.q * self.dt / n) for n in range(1, MAX_SUBSTEPS + 1)]
+        self._half_q = [None] + [np.diag(0.5 * q * self.dt / n) for n in range(1, MAX_SUBSTEPS + 1)]
         self._kf = kf
         self._scratch = [np.empty((NZ, NZ)), np.empty(NZ), np.empty((4, 4)), np.empty(4), np.empty(4),
                          np.empty((NZ, NZ)), np.empty(NZ)]
@@ -97,11 +99,14 @@ class KalmanResidual:
         if rows:
             H = np.zeros((len(rows), NZ))
             e = np.zeros(len(rows))
+            r = self.r[rows].copy()
             for i, c in enumerate(rows):
                 yhat, h = measure(z, A, P, F, c)
                 H[i], e[i] = h, y[c] - yhat
+                if c == 3:  # the force balance's relative error (ekf._run_nominal)
+                    r[i] += self._rel_a * yhat * yhat
             # filterpy forms y - H x; hand it the linearised measurement so that y - H x = e.
-            kf.update((e + H @ z).reshape(-1, 1), R=np.diag(self.r[rows]), H=H)
+            kf.update((e + H @ z).reshape(-1, 1), R=np.diag(r), H=H)
             s_diag = np.diag(kf.S)
             used_idx = [c for c in range(4) if self.used[c]]
             for i, c in enumerate(rows):
@@ -121,6 +126,10 @@ class KalmanResidual:
             # filterpy's predict is x = F x + B u: pass the affine step as B u with B = I; the
             # process noise by the trapezoidal rule, Ad (P + Q h/2) Ad' + Q h/2 (ekf._propagate).
             kf.x = z.reshape(-1, 1)
+            if self._rel_p:  # the chambers' flow-model error (ekf._flow_noise), with this piece's rates
+                half_q = self._half_q[n_sub].copy()
+                half_q[0, 0] += 0.5 * self._rel_p * (step[0] / h) ** 2 * h * h
+                half_q[1, 1] += 0.5 * self._rel_p * (step[1] / h) ** 2 * h * h
             kf.P = kf.P + half_q
             kf.predict(u=(z + step - Ad @ z).reshape(-1, 1), B=np.eye(NZ), F=Ad, Q=half_q)
             v0 = z[3]

@@ -25,6 +25,7 @@ from .bank import ObserverBank
 from .kalman import KalmanResidual
 from .parity import ParityResidual
 from .lpv import SENSORS
+from .modelerror import Whitener
 from .result import ActuatorResult, Alternative, Finding, Traces
 from .rules import Rules
 from .stages import (BEYOND_STROKE_M, END_STOP_DILATE_S, END_STOP_MARGIN_M, MAX_PISTON_SPEED_M_PER_S, WARMUP_S,  # noqa: F401
@@ -150,6 +151,10 @@ class Diagnoser:
             norm = self.calibration.norm(name)
             x[:, j] = (raw[:, j] - norm.mean) / norm.std
         return x
+
+    def whitener(self, gen: KalmanResidual) -> Whitener:
+        """The calibration's model-error maps of the filter's channels (engine.modelerror)."""
+        return Whitener(self.model, [self.calibration.norm(n).error_map for n in gen.residual_names], gen.F)
 
     def residual_stage(self, dt: float, present) -> ResidualStage:
         """The residuals as a stage fed chunk by chunk (engine.stages); `residuals` is one chunk of it."""

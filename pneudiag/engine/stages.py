@@ -105,6 +105,7 @@ class ResidualStage:
         self.diagnoser = diagnoser
         self.gen = KalmanResidual(diagnoser.model, dt, present, diagnoser.calibration.tuning)
         self.names = self.gen.residual_names
+        self.whitener = diagnoser.whitener(self.gen)  # engine.modelerror: the healthy model error taken out
         self.z: np.ndarray | None = None
         self.P: np.ndarray | None = None
 
@@ -113,11 +114,15 @@ class ResidualStage:
         from .kalman import initial_state
 
         self.z, self.P = initial_state(self.diagnoser.model, block)
+        self.whitener.reset()
 
     def push(self, block):
         """Normalised residuals (n, m), prior states (n, 5), raw innovations and their variances."""
         innov, svar, _, _, zs, self.z, self.P = self.gen.run_full(block, self.z, self.P)
-        return self.diagnoser.normalise(self.gen, innov, svar), zs, innov, svar
+        x = self.diagnoser.normalise(self.gen, innov, svar)
+        if self.whitener.any:
+            x = self.whitener.push(x, zs, block.u_open, block.mask)
+        return x, zs, innov, svar
 
 
 @njit(cache=True)

@@ -1,0 +1,285 @@
+"""What the fitted model still gets wrong on healthy data, learnt there and taken out before testing.
+
+A real rig's valve, air and friction never follow the model exactly, so the Kalman filter's
+normalised innovations r = e / sqrt(S) keep a systematic, operating-point dependent part
+(the flow law's error is largest in fast strokes near full opening, the friction law's at
+reversals), a scale that changes with the regime, and colour. A CUSUM integrates all three;
+calibrated on healthy data its thresholds become huge and it goes blind (issue #7: 1e4-1e5
+on an independent plant). Per residual channel, learnt on healthy data only:
+
+    m(phi)   = beta' M(phi)                    the systematic part (least squares)
+    v(phi)   = gamma' V(phi),  gamma >= 0       its variance about it (non-negative least squares
+                                                on the squared deviations: heteroscedastic)
+    x_k      = (r_k - m(phi_k)) / sqrt(v(phi_k))
+    w_k      = (x_k - sum_i a_i x_{k-i}) / sd   AR(p) whitening (least squares on healthy x)
+
+The operating point phi_k is the filter's PRIOR at k (before the measurement at k is used)
+and the model's derivative there, f(z_k^-, u_k): causal, and not moved by the innovation a
+fault makes at k. Features are clipped to the range they had in training: the map is not
+extrapolated to operating points it never saw (and ``coverage`` says how much of a log was
+outside it). Faults are not in the training data, so the map cannot learn them away: a leak
+or a bias moves r off m(phi), and the test sees it at full size.
+
+Everything runs in compiled loops; the AR history (m, p) is the state a stream carries.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy.optimize import nnls
+
+from ..model.actuator import P_PATM, P_PS
+from .lpv import NZ, continuous
+
+N_MEAN, N_VAR = 22, 11
+DEFAULT_ORDER = 8
+VAR_FLOOR = 1e-2  # the map never scales a residual up by more than 10
+RIDGE = 1e-6  # relative: keeps the least squares well posed on a log that leaves a feature still
+NEAR_END_M = 5e-3
+
+
+@njit(cache=True)
+def features(zs, u_open, P, F, stroke, Mf, Vf):
+    """Mean features Mf (n, N_MEAN) and variance features Vf (n, N_VAR) at each prior z_k^-.
+
+    Mean: the flow law's error on each metering edge, as the edge's opening times a quadratic
+    in its pressure ratio (supply -> p: s+ and Pp/Ps; p -> exhaust: s- and Pa/Pp; likewise for
+    n with the opposite opening): what an ISO 6358 valve with another critical ratio, or a
+    flow gain that is not linear in the opening, leaves; the chambers' rates of change (air
+    between isothermal and adiabatic, heat transfer); speed, Coulomb and Stribeck-shaped
+    terms (friction); the pressure difference (leakage across the spool); position and
+    end-stop proximity (dead volumes, cushioning); the spool's lag behind its command.
+    Variance: the squared rates of change, opening, speed, end-stop proximity, spool lag, and
+    the speeds near sticking, where a friction law's knee (Coulomb, Stribeck) is least certain.
+    f = (dPp/dt, dPn/dt, dx/dt, dv/dt, ds/dt) is the model's at the prior (lpv.continuous);
+    scales: 1 MPa/s, 10 m/s^2, 0.1 m/s, so that a fast stroke's features are O(1)."""
+    n = zs.shape[0]
+    A5 = np.empty((NZ, NZ))
+    f5 = np.empty(NZ)
+    A4 = np.empty((4, 4))
+    dfds = np.empty(4)
+    f4 = np.empty(4)
+    z = np.empty(NZ)
+    ps, pa = P[P_PS], P[P_PATM]
+    for k in range(n):
+        for i in range(NZ):
+            z[i] = zs[k, i]
+        u = u_open[k]
+        continuous(z, u, P, F, A5, f5, A4, dfds, f4)
+        s, v = z[4], z[3]
+        pp, pn = max(z[0], 1.0), max(z[1], 1.0)
+        dpp, dpn, acc = f5[0] * 1e-6, f5[1] * 1e-6, f5[3] * 0.1
+        du = (u - s) if np.isfinite(u) else 0.0  # the spool's lag behind its command
+        d_end = min(z[2], stroke - z[2])
+        near = math.exp(-max(d_end, 0.0) / NEAR_END_M)
+        sp, sm = max(s, 0.0), max(-s, 0.0)
+        r1, r2, r3, r4 = min(pp / ps, 1.0), min(pa / pp, 1.0), min(pn / ps, 1.0), min(pa / pn, 1.0)
+        Mf[k, 0] = 1.0
+        Mf[k, 1] = sp
+        Mf[k, 2] = sp * r1
+        Mf[k, 3] = sp * r1 * r1
+        Mf[k, 4] = sm
+        Mf[k, 5] = sm * r2
+        Mf[k, 6] = sm * r2 * r2
+        Mf[k, 7] = sm * r3
+        Mf[k, 8] = sm * r3 * r3
+        Mf[k, 9] = sp * r4
+        Mf[k, 10] = sp * r4 * r4
+        Mf[k, 11] = dpp
+        Mf[k, 12] = dpn
+        Mf[k, 13] = 10.0 * v
+        Mf[k, 14] = math.tanh(v / 0.005)
+        Mf[k, 15] = math.copysign(math.exp(-abs(v) / 0.02), v)
+        Mf[k, 16] = acc
+        Mf[k, 17] = (z[0] - z[1]) * 1e-5
+        Mf[k, 18] = (z[0] + z[1]) * 1e-5
+        Mf[k, 19] = z[2] / stroke - 0.5
+        Mf[k, 20] = near
+        Mf[k, 21] = du
+        Vf[k, 0] = 1.0
+        Vf[k, 1] = dpp * dpp
+        Vf[k, 2] = dpn * dpn
+        Vf[k, 3] = acc * acc
+        Vf[k, 4] = abs(s)
+        Vf[k, 5] = s * s
+        Vf[k, 6] = 100.0 * v * v
+        Vf[k, 7] = near
+        Vf[k, 8] = du * du
+        Vf[k, 9] = math.exp(-abs(v) / 0.01)  # near sticking: the friction law's knee
+        Vf[k, 10] = math.exp(-abs(v) / 0.05) * abs(s)  # breakaway under a driven spool
+
+
+@njit(cache=True)
+def whiten(r, Mf, Vf, mask, beta, gamma, ar, sd, lo, hi, hist):
+    """w (n, m) from normalised innovations r (n, m); hist (m, p) is the AR state, updated.
+
+    Masked or missing samples give NaN and restart the AR history (what follows a masked
+    stretch is not predicted from before it)."""
+    n, m = r.shape
+    p = ar.shape[1]
+    nm, nv = Mf.shape[1], Vf.shape[1]
+    w = np.full((n, m), np.nan)
+    for k in range(n):
+        for j in range(m):
+            rk = r[k, j]
+            if mask[k] or not np.isfinite(rk):
+                for i in range(p):
+                    hist[j, i] = 0.0
+                continue
+            mu = 0.0
+            for i in range(nm):
+                mu += beta[j, i] * min(max(Mf[k, i], lo[i]), hi[i])
+            var = 0.0
+            for i in range(nv):
+                var += gamma[j, i] * min(max(Vf[k, i], lo[nm + i]), hi[nm + i])
+            x = (rk - mu) / math.sqrt(max(var, VAR_FLOOR))
+            pred = 0.0
+            for i in range(p):
+                pred += ar[j, i] * hist[j, i]
+            for i in range(p - 1, 0, -1):
+                hist[j, i] = hist[j, i - 1]
+            if p:
+                hist[j, 0] = x
+            w[k, j] = (x - pred) / sd[j]
+    return w
+
+
+@dataclass
+class ErrorMap:
+    """One residual channel's learnt systematic part, scale map and whitening filter."""
+
+    beta: np.ndarray  # (N_MEAN,)
+    gamma: np.ndarray  # (N_VAR,) >= 0
+    ar: np.ndarray  # (p,)
+    sd: float
+    lo: np.ndarray  # (N_MEAN + N_VAR,) feature range seen in training
+    hi: np.ndarray
+    explained: float = 0.0  # share of the residual's variance the mean map explains on healthy data
+
+    def to_dict(self) -> dict:
+        return {"beta": [float(v) for v in self.beta], "gamma": [float(v) for v in self.gamma],
+                "ar": [float(v) for v in self.ar], "sd": float(self.sd), "lo": [float(v) for v in self.lo],
+                "hi": [float(v) for v in self.hi], "explained": float(self.explained)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ErrorMap":
+        arr = {k: np.asarray(d[k], dtype=float) for k in ("beta", "gamma", "ar", "lo", "hi")}
+        if arr["beta"].shape != (N_MEAN,) or arr["gamma"].shape != (N_VAR,) or arr["lo"].shape != (N_MEAN + N_VAR,):
+            raise ValueError("model-error map of another layout (refit with this version of pneudiag)")
+        return cls(arr["beta"], arr["gamma"], arr["ar"], float(d["sd"]), arr["lo"], arr["hi"], float(d.get("explained", 0.0)))
+
+
+def fit_error_map(r: list[np.ndarray], Mf: list[np.ndarray], Vf: list[np.ndarray], ok: list[np.ndarray],
+                  order: int = DEFAULT_ORDER) -> ErrorMap | None:
+    """Learn one channel's map from healthy chunks (r (n,), features, ok: samples to learn from)."""
+    R = np.concatenate([a[o] for a, o in zip(r, ok)])
+    if len(R) < 50 * (N_MEAN + N_VAR + order):
+        return None  # too little healthy data to learn a map from
+    MM = np.concatenate([a[o] for a, o in zip(Mf, ok)])
+    VV = np.concatenate([a[o] for a, o in zip(Vf, ok)])
+    feats = np.hstack([MM, VV])
+    lo, hi = feats.min(axis=0), feats.max(axis=0)
+    # mean map: ridge least squares (the penalty relative to each feature's energy)
+    G = MM.T @ MM
+    G[np.diag_indices_from(G)] += RIDGE * np.maximum(np.diag(G), 1e-12)
+    beta = np.linalg.solve(G, MM.T @ R)
+    e = R - MM @ beta
+    explained = float(1.0 - e.var() / R.var()) if R.var() > 0 else 0.0
+    # variance map: non-negative least squares of e^2 on V (rows scaled by a robust weight,
+    # so that a few wild samples of a transient do not set the whole map)
+    e2 = e * e
+    wgt = 1.0 / np.sqrt(1.0 + e2 / (9.0 * max(float(np.median(e2)), 1e-12)))
+    gamma, _ = nnls(VV * wgt[:, None], e2 * wgt, maxiter=50 * N_VAR)
+    if not np.any(gamma > 0):
+        gamma[0] = max(float(np.mean(e2)), VAR_FLOOR)
+    # whitening: AR(order) on the scaled deviations, each chunk's history restarted at a masked sample
+    beta2, gamma2 = beta[None, :], gamma[None, :]
+    x_chunks = []
+    for a, m_, v_, o in zip(r, Mf, Vf, ok):
+        x = whiten(a[:, None].astype(float), m_, v_, ~o, beta2, gamma2, np.zeros((1, 0)), np.ones(1), lo, hi,
+                   np.zeros((1, 0)))[:, 0]
+        x_chunks.append(x)
+    ar = np.zeros(order)
+    if order:
+        X, Y = [], []
+        for x in x_chunks:
+            lag = np.column_stack([x[order - i - 1: len(x) - i - 1] for i in range(order)])
+            y = x[order:]
+            good = np.isfinite(y) & np.isfinite(lag).all(axis=1)
+            X.append(lag[good])
+            Y.append(y[good])
+        X, Y = np.concatenate(X), np.concatenate(Y)
+        if len(Y) > 10 * order:
+            ar = np.linalg.lstsq(X, Y, rcond=None)[0]
+    # the whitened residual's scale, measured the way it will be computed
+    w = np.concatenate([whiten(a[:, None].astype(float), m_, v_, ~o, beta2, gamma2, ar[None, :], np.ones(1), lo, hi,
+                               np.zeros((1, order)))[:, 0] for a, m_, v_, o in zip(r, Mf, Vf, ok)])
+    sd = float(np.nanstd(w)) or 1.0
+    return ErrorMap(beta, gamma, ar, sd, lo, hi, explained)
+
+
+class Whitener:
+    """Every residual channel of one filter through its map, continued across chunks."""
+
+    def __init__(self, model, maps: list[ErrorMap | None], fault_vector: np.ndarray):
+        self.model, self.F = model, fault_vector
+        self.active = [mp is not None for mp in maps]
+        m = len(maps)
+        p = max([len(mp.ar) for mp in maps if mp is not None], default=0)
+        self.beta = np.zeros((m, N_MEAN))
+        self.gamma = np.zeros((m, N_VAR))
+        self.gamma[:, 0] = 1.0
+        self.ar = np.zeros((m, p))
+        self.sd = np.ones(m)
+        self.lo = np.full(N_MEAN + N_VAR, -np.inf)
+        self.hi = np.full(N_MEAN + N_VAR, np.inf)
+        los, his = [], []
+        for j, mp in enumerate(maps):
+            if mp is None:
+                continue
+            self.beta[j], self.gamma[j], self.sd[j] = mp.beta, mp.gamma, mp.sd
+            self.ar[j, : len(mp.ar)] = mp.ar
+            los.append(mp.lo)
+            his.append(mp.hi)
+        if los:  # one filter, one operating point: the channels share the training range
+            self.lo, self.hi = np.min(los, axis=0), np.max(his, axis=0)
+        self.hist = np.zeros((m, p))
+
+    @property
+    def any(self) -> bool:
+        return any(self.active)
+
+    def reset(self) -> None:
+        self.hist[:] = 0.0
+
+    def features(self, zs: np.ndarray, u_open: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = zs.shape[0]
+        Mf, Vf = np.empty((n, N_MEAN)), np.empty((n, N_VAR))
+        features(np.ascontiguousarray(zs[:, :NZ]), np.ascontiguousarray(u_open, dtype=float), self.model.params, self.F,
+                 self.model.stroke, Mf, Vf)
+        return Mf, Vf
+
+    def push(self, r: np.ndarray, zs: np.ndarray, u_open: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Whitened residuals for the channels with a map; the others are returned as given."""
+        Mf, Vf = self.features(zs, u_open)
+        w = whiten(np.ascontiguousarray(r, dtype=float), Mf, Vf, np.ascontiguousarray(mask), self.beta, self.gamma,
+                   self.ar, self.sd, self.lo, self.hi, self.hist)
+        out = r.copy()
+        for j, a in enumerate(self.active):
+            if a:
+                out[:, j] = w[:, j]
+        return out
+
+    def outside(self, zs: np.ndarray, u_open: np.ndarray, mask: np.ndarray) -> float:
+        """Share of the unmasked samples whose operating point lies outside the training range."""
+        Mf, Vf = self.features(zs, u_open)
+        f = np.hstack([Mf, Vf])[~mask]
+        if not len(f):
+            return 0.0
+        span = np.maximum(self.hi - self.lo, 1e-9)
+        out = ((f < self.lo - 0.05 * span) | (f > self.hi + 0.05 * span)).any(axis=1)
+        return float(out.mean())
