@@ -78,7 +78,7 @@ from pneudiag.engine.hypotheses import ESTIMATORS  # noqa: E402
 from pneudiag.engine.kalman import KalmanResidual, initial_state  # noqa: E402
 from pneudiag.engine.lpv import NZ, scale_vector  # noqa: E402
 from pneudiag.engine.pipeline import prepare  # noqa: E402
-from pneudiag.model.actuator import ActuatorModel  # noqa: E402
+from pneudiag.model.actuator import N_PARAMS, ActuatorModel  # noqa: E402
 from pneudiag.model.params import Rig  # noqa: E402
 from pneudiag.sim.simulate import SimConfig, simulate  # noqa: E402
 
@@ -162,6 +162,10 @@ def load_case(ref, name: str) -> dict:
         a[k] = float(a[k])
     for k in ("hyp_kind", "hyp_index"):
         a[k] = int(a[k])
+    if len(a["P"]) < N_PARAMS:
+        # A reference saved before the parameter vector grew (polytropic index, load, Stribeck
+        # appended): the new fields at the defaults that leave the model as it was.
+        a["P"] = np.concatenate([a["P"], ActuatorModel(Rig()).params[len(a["P"]):]])
     return a
 
 

@@ -20,7 +20,8 @@ from . import atomic
 from .errors import RigError
 from .model.actuator import ActuatorModel
 from .model.linear import OperatingPoint, linearise
-from .model.params import SECTIONS, Cylinder, Load, Rig, Sensors, Supply, Valve
+from .model.params import GAMMA_AIR, R_AIR_J_PER_KG_K, SECTIONS, Cylinder, Load, Rig, Sensors, Supply, Valve
+from .model.valve import LAMBDA2
 
 _SECTION_TYPES = {"cylinder": Cylinder, "load": Load, "valve": Valve, "supply": Supply, "sensors": Sensors}
 
@@ -40,9 +41,17 @@ _ALT_UNITS: dict[str, tuple[str, float]] = {
     "um": ("m", 1e-6),
     "kN": ("N", 1e3),
 }
-_UNITLESS = {"through_rod", "critical_pressure_ratio"}
+_UNITLESS = {"through_rod", "critical_pressure_ratio", "polytropic_index"}
 # Optional in [valve]: K of eq. (15) from a datasheet; sets max_orifice_area_m2 (see with_valve_gain).
 GAIN_KEY = "gain_kg_per_s_per_V"
+# Optional in [valve]: ISO 6358 sonic conductance C of one fully open metering edge; sets
+# max_orifice_area_m2 (see with_sonic_conductance). With critical_pressure_ratio (b) it is the
+# form valve datasheets give.
+CONDUCTANCE_KEY = "sonic_conductance_m3_per_s_Pa"
+# ISO 6358 reference conditions: rho_0 = 1.185 kg/m^3 at T_0 = 293.15 K (ANR air).
+ISO_RHO0_KG_PER_M3 = 1.185
+ISO_T0_K = 293.15
+SIGNED = {"null_V", "command_max_V", "load_force_N", "load_force_slope_N_per_m"}
 
 # Physical limits: field -> (predicate, what it must be).
 _POSITIVE = "must be > 0"
@@ -60,13 +69,16 @@ def _check_value(section: str, name: str, value, path: str) -> None:
     non_negative = {"dead_volume_p_m3", "dead_volume_n_m3", "viscous_friction_N_s_per_m", "coulomb_friction_N",
                     "null_leak_area_m2", "rod_diameter_m", "position_noise_m", "pressure_noise_Pa",
                     "acceleration_noise_m_per_s2", "position_resolution_m", "pressure_resolution_Pa",
-                    "acceleration_resolution_m_per_s2", "command_min_V"}
-    signed = {"null_V", "command_max_V"}
-    if name in signed:
+                    "acceleration_resolution_m_per_s2", "command_min_V", "stribeck_friction_N"}
+    if name in SIGNED:
         return
     if name == "critical_pressure_ratio":
         if not 0.0 < value < 1.0:
             raise RigError(path, key, f"must lie between 0 and 1, not {value}")
+        return
+    if name == "polytropic_index":
+        if not 1.0 <= value <= GAMMA_AIR:  # isothermal .. adiabatic
+            raise RigError(path, key, f"must lie between 1.0 (isothermal) and {GAMMA_AIR} (adiabatic), not {value}")
         return
     if name in non_negative:
         if value < 0:
@@ -124,6 +136,15 @@ def rig_from_dict(data: dict, path: str = "<rig>") -> Rig:
             table = dict(table)
             valve_gain = table.pop(GAIN_KEY)
             _check_value(section, GAIN_KEY, valve_gain, path)
+        if section == "valve" and CONDUCTANCE_KEY in table:
+            table = dict(table)
+            if valve_gain is not None:
+                raise RigError(path, f"valve.{CONDUCTANCE_KEY}", f"give either {GAIN_KEY} or {CONDUCTANCE_KEY}, not both")
+            conductance = table.pop(CONDUCTANCE_KEY)
+            _check_value(section, CONDUCTANCE_KEY, conductance, path)
+            if "max_orifice_area_m2" in table:
+                raise RigError(path, f"valve.{CONDUCTANCE_KEY}", "give either max_orifice_area_m2 or the sonic conductance, not both")
+            table["max_orifice_area_m2"] = area_from_sonic_conductance(float(conductance))
         cls = _SECTION_TYPES[section]
         fields = _field_map(cls)
         values = {}
@@ -148,6 +169,18 @@ def rig_from_dict(data: dict, path: str = "<rig>") -> Rig:
         rig = with_valve_gain(rig, float(valve_gain))
     _check_rig(rig, path)
     return rig
+
+
+def area_from_sonic_conductance(c_m3_per_s_pa: float) -> float:
+    """Effective area of eq. (1) with the same choked flow as ISO 6358's C:
+    C rho_0 P_u sqrt(T_0 / T) = A P_u / sqrt(R T) lambda2  =>  A = C rho_0 sqrt(R T_0) / lambda2
+    (the temperature cancels)."""
+    return c_m3_per_s_pa * ISO_RHO0_KG_PER_M3 * math.sqrt(R_AIR_J_PER_KG_K * ISO_T0_K) / LAMBDA2
+
+
+def sonic_conductance(area_m2: float) -> float:
+    """ISO 6358 C (m^3/(s Pa)) of an effective area, the inverse of area_from_sonic_conductance."""
+    return area_m2 * LAMBDA2 / (ISO_RHO0_KG_PER_M3 * math.sqrt(R_AIR_J_PER_KG_K * ISO_T0_K))
 
 
 def with_valve_gain(rig: Rig, gain_kg_per_s_per_v: float) -> Rig:
@@ -196,6 +229,9 @@ def dump_rig(rig: Rig) -> str:
         "# pneudiag rig description. SI units; the unit is the last part of each key.\n"
         f"# Valve gain K of eq. (15) at the null: {valve_gain_at_null(rig):.4g} kg/s/V "
         f"(set [valve] {GAIN_KEY} to scale max_orifice_area_m2 to a datasheet K).\n"
+        f"# ISO 6358 sonic conductance of a fully open edge: {sonic_conductance(rig.valve.max_orifice_area_m2):.4g} "
+        f"m^3/(s Pa) = {sonic_conductance(rig.valve.max_orifice_area_m2) * 1e8:.4g} l/(s bar), "
+        f"b = {rig.valve.critical_pressure_ratio:.3g} ([valve] {CONDUCTANCE_KEY} sets the area from C).\n"
     )
     return header + tomli_w.dumps(rig_to_dict(rig))
 

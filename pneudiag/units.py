@@ -49,6 +49,8 @@ UNITS: dict[str, Unit] = {
         Unit("g", "acceleration", 9.80665),
         Unit("m/s", "velocity", 1.0),
         Unit("mm/s", "velocity", 1e-3),
+        Unit("N", "force", 1.0),
+        Unit("kN", "force", 1e3),
     ]
 }
 
@@ -62,6 +64,8 @@ CHANNELS: dict[str, tuple[str, str]] = {
     "supply_pressure": ("pressure", "Pa"),
     "acceleration": ("acceleration", "m/s^2"),
     "velocity": ("velocity", "m/s"),
+    # A load cell on the rod (friction tests, a driven rod): read and plotted, not modelled.
+    "rod_force": ("force", "N"),
 }
 
 # The unit each channel is written in by `pneudiag simulate` (readable, like the contract's example).
@@ -74,6 +78,7 @@ DISPLAY_UNITS: dict[str, str] = {
     "supply_pressure": "kPa",
     "acceleration": "m/s^2",
     "velocity": "mm/s",
+    "rod_force": "N",
 }
 
 

@@ -16,7 +16,7 @@ from scipy.signal import cont2discrete
 from pneudiag.model.actuator import ActuatorModel, PlantFaults
 from pneudiag.model.linear import (STATE_NAMES, OperatingPoint, discretise, discretise_affine, linearise,
                                    output_matrices)
-from pneudiag.model.params import GAMMA_AIR, R_AIR_J_PER_KG_K, Cylinder, Rig, Valve
+from pneudiag.model.params import GAMMA_AIR, R_AIR_J_PER_KG_K, Cylinder, Load, Rig, Valve
 from pneudiag.model.valve import flow_fn
 
 RIGS = {
@@ -291,3 +291,67 @@ def test_discretisation_composes_over_steps(model):
     np.testing.assert_allclose(Ad2, Ad1 @ Ad1, rtol=1e-9, atol=1e-12 * np.abs(Ad2).max())
     np.testing.assert_allclose(Bd2, Ad1 @ Bd1 + Bd1, rtol=1e-9, atol=1e-12 * np.abs(Bd2).max())
 
+
+
+# --- real-rig physics: polytropic air, a load, Stribeck friction, an ISO 6358 valve -----------
+
+REAL_RIG = Rig().with_(
+    cylinder=Cylinder(polytropic_index=1.2),
+    load=Load(load_force_N=-14.7, load_force_slope_N_per_m=-120.0, stribeck_friction_N=6.0,
+              stribeck_velocity_m_per_s=0.02),
+    valve=Valve(critical_pressure_ratio=0.3),
+)
+
+
+@pytest.mark.parametrize("point", POINTS, ids=lambda p: f"v{p.velocity_m_per_s:g}_u{p.command_V}")
+def test_jacobian_of_a_real_rig_matches_finite_differences(point):
+    # The load's position slope (A[3, 2]), the Stribeck term in the damping (A[3, 3]) and the
+    # polytropic n in every pressure row must all be in the analytic Jacobian.
+    model = ActuatorModel(REAL_RIG)
+    lin = linearise(model, point)
+    A, B, f0 = numeric_linearisation(model, point)
+    assert_close(lin.A, A)
+    assert_close(lin.B.T, B.T)
+    assert_close(lin.f0.reshape(1, -1), f0.reshape(1, -1), rtol=1e-12)
+    assert lin.A[3, 2] == pytest.approx(-120.0 / model.mass)  # k_L / M, nonzero
+
+
+def test_polytropic_index_scales_the_pressure_dynamics_and_the_load_shifts_the_force_balance():
+    point = POINTS[2]
+    base = linearise(ActuatorModel(Rig()), point)
+    poly = linearise(ActuatorModel(Rig().with_(cylinder=Cylinder(polytropic_index=1.0))), point)
+    # eq. (10)-(11) with n for gamma: every pressure-row term is proportional to n
+    np.testing.assert_allclose(poly.A[:2], base.A[:2] * (1.0 / GAMMA_AIR), rtol=1e-12)
+    np.testing.assert_allclose(poly.f0[:2], base.f0[:2] * (1.0 / GAMMA_AIR), rtol=1e-12)
+    np.testing.assert_array_equal(poly.A[2:], base.A[2:])
+    # K of eq. (15) is a mass flow per volt: it does not depend on n
+    assert poly.valve_gain_p == pytest.approx(base.valve_gain_p, rel=1e-12)
+    loaded = ActuatorModel(Rig().with_(load=Load(load_force_N=-30.0)))
+    lin = linearise(loaded, point)
+    assert lin.f0[3] - base.f0[3] == pytest.approx(-30.0 / loaded.mass, rel=1e-9)  # F_L / M
+    np.testing.assert_array_equal(lin.A, base.A)  # a constant force moves no slope
+
+
+def test_default_keys_leave_the_model_unchanged():
+    # The new keys' defaults are the old model: adiabatic, no load, no Stribeck term.
+    model = ActuatorModel(Rig())
+    y = np.array([5.5e5, 2.5e5, 0.15, 0.12, 0.4])
+    P = model.params.copy()
+    from pneudiag.model.actuator import P_LOAD, P_LOAD_SLOPE, P_POLY, P_STRIBECK
+
+    assert P[P_POLY] == GAMMA_AIR and P[P_LOAD] == 0.0 and P[P_LOAD_SLOPE] == 0.0 and P[P_STRIBECK] == 0.0
+    d = model.derivatives(y, 0.4)
+    v = y[3]
+    force = y[0] * model.area_p - y[1] * model.area_n - model.p_atm * (model.area_p - model.area_n)
+    expect = (force - model.viscous * v - model.coulomb * np.tanh(v / model.v_eps)) / model.mass
+    assert d[3] == pytest.approx(expect, rel=1e-12)
+
+
+def test_stribeck_friction_peaks_at_breakaway_and_decays_to_coulomb():
+    model = ActuatorModel(REAL_RIG)
+    ve = model.v_eps
+    slow = float(model.friction(4 * ve)) - model.viscous * 4 * ve  # just past the tanh knee
+    fast = float(model.friction(0.3)) - model.viscous * 0.3  # far beyond v_s
+    assert slow == pytest.approx((model.coulomb + 6.0 * np.exp(-(4 * ve / 0.02) ** 2)) * np.tanh(4.0), rel=1e-12)
+    assert fast == pytest.approx(model.coulomb, rel=1e-6)
+    assert float(model.friction(-0.3)) == pytest.approx(-float(model.friction(0.3)))

@@ -34,7 +34,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..model.actuator import F_FRICTION, F_GAIN, P_AREA_N, P_AREA_P, P_COUL, P_MASS, P_TAU, P_VEPS, P_VISC
+from ..model.actuator import F_FRICTION, F_GAIN, P_AREA_N, P_AREA_P, P_LOAD_SLOPE, P_MASS, P_TAU, P_VISC
 from ..model.linear import force_balance, jacobian
 from .lpv import NZ, _matmul, clamp, continuous, discretise_ws, expm_phi_apply5, reversal_variance, substeps
 
@@ -110,14 +110,14 @@ def _accel_row(z, P, F, F0, hyp_kind, hyp_index, Fp, H, row):
     (lpv.measure), the force balance's row of model.linear.jacobian computed alone (no flows)."""
     n = z.shape[0]
     v = z[3]
-    yhat, sech2 = force_balance(z[0], z[1], v, P, F)
+    yhat, dcoul = force_balance(z[0], z[1], z[2], v, P, F)
     damping = P[P_VISC]
-    damping += P[P_COUL] / P[P_VEPS] * sech2
+    damping += dcoul  # the Coulomb-Stribeck term's slope
     damping *= F[F_FRICTION]
     im = 1.0 / P[P_MASS]
     H[row, 0] = P[P_AREA_P] * im
     H[row, 1] = -P[P_AREA_N] * im
-    H[row, 2] = 0.0
+    H[row, 2] = P[P_LOAD_SLOPE] * im  # the load's position slope k_L / M
     H[row, 3] = -damping * im
     H[row, 4] = 0.0
     for j in range(NZ, n):
@@ -126,7 +126,7 @@ def _accel_row(z, P, F, F0, hyp_kind, hyp_index, Fp, H, row):
         theta = z[NZ]
         eps = _eps(hyp_index, theta)
         _faults_into(F0, hyp_kind, hyp_index, theta + eps, Fp)
-        H[row, NZ] = (force_balance(z[0], z[1], v, P, Fp)[0] - yhat) / eps
+        H[row, NZ] = (force_balance(z[0], z[1], z[2], v, P, Fp)[0] - yhat) / eps
     return yhat
 
 

@@ -23,7 +23,8 @@ import math
 import numpy as np
 from numba import njit
 
-from ..model.actuator import F_FRICTION, P_COUL, P_MASS, P_PATM, P_STROKE, P_TAU, P_VEPS, raw_acceleration
+from ..model.actuator import (F_FRICTION, P_COUL, P_MASS, P_PATM, P_STRIBECK, P_STROKE, P_TAU, P_VEPS, raw_acceleration,
+                              stribeck_level)
 from ..model.linear import jacobian
 
 NZ = 5
@@ -392,7 +393,7 @@ def measure(z, A5, P, F, channel):
     # Acceleration: the force balance, eq. (12); its row of H is the fourth row of A (eq. 19).
     for j in range(A5.shape[1]):
         h[j] = A5[3, j]
-    return raw_acceleration(z[0], z[1], z[3], P, F), h
+    return raw_acceleration(z[0], z[1], z[2], z[3], P, F), h
 
 
 # A step is re-linearised in up to MAX_SUBSTEPS pieces when, linearised once, it moves a
@@ -422,15 +423,22 @@ def substeps(dp_p, dp_n, dv, ds):
 def reversal_variance(v0, v1, P, F, dt):
     """Extra velocity variance of a prediction step from v0 to v1 across the Coulomb knee.
 
-    The step linearises the friction F_c tanh(v / v_eps) at v0. Where the velocity passes
-    the knee (|v| ~ v_eps) within the step the real friction leaves that line by
-    r = F_c |tanh(v1/v_eps) - tanh(v0/v_eps) - sech^2(v0/v_eps) (v1 - v0) / v_eps|  (<= 2 F_c),
+    The step linearises the friction phi(v) = (F_c + F_s exp(-(v/v_s)^2)) tanh(v / v_eps) at
+    v0 (F_s = 0: plain Coulomb). Where the velocity passes the knee (|v| ~ v_eps, or the
+    Stribeck hump |v| ~ v_s) within the step the real friction leaves that line by
+    r = |phi(v1) - phi(v0) - phi'(v0) (v1 - v0)|  (<= 2 (F_c + F_s)),
     for part of the step: a velocity error of up to r dt / m, uniform over that range, hence
     (r dt / m)^2 / 3. Zero on the linear stretches (stuck, or sliding well clear of v = 0).
     """
     ve = P[P_VEPS]
     t0 = math.tanh(v0 / ve)
-    r = P[P_COUL] * F[F_FRICTION] * abs(math.tanh(v1 / ve) - t0 - (1.0 - t0 * t0) * (v1 - v0) / ve)
+    if P[P_STRIBECK] == 0.0:  # plain Coulomb: as before, to the bit
+        r = P[P_COUL] * F[F_FRICTION] * abs(math.tanh(v1 / ve) - t0 - (1.0 - t0 * t0) * (v1 - v0) / ve)
+    else:
+        l0, dl0 = stribeck_level(v0, P)
+        l1, _ = stribeck_level(v1, P)
+        slope = l0 * (1.0 - t0 * t0) / ve + dl0 * t0  # phi'(v0), product rule
+        r = F[F_FRICTION] * abs(l1 * math.tanh(v1 / ve) - l0 * t0 - slope * (v1 - v0))
     e = r * dt / P[P_MASS]
     return e * e / 3.0
 

@@ -84,7 +84,6 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from ..model.actuator import HEALTHY, ActuatorModel
 from ..model.linear import jacobian
-from ..model.params import GAMMA_AIR, R_AIR_J_PER_KG_K
 from .bank import PRE_WINDOW_S, quiet_one, rise_scores
 from .generator import Block, FilterTuning, measurement_variances, register
 from .lpv import SENSORS
@@ -238,7 +237,7 @@ class ParityResidual:
         if x0 is None:
             x0 = np.full_like(v0, m.stroke / 2)
         acc = a0 if a0 is not None else np.zeros_like(v0)
-        fric = m.friction(v0)
+        fric = m.friction(v0) - m.external_force(x0)  # friction less the load (eq. 12's other forces)
         if pp0 is None and pn0 is None:
             pp0, pn0 = np.full_like(v0, self._pe[0]), np.full_like(v0, self._pe[1])
         elif pp0 is None:
@@ -315,7 +314,7 @@ class ParityResidual:
             A[4, 4] = -1.0 / m.tau
             B[4] = 1.0 / m.tau
         vp, vn = m.volumes(z0[2])
-        grt = GAMMA_AIR * R_AIR_J_PER_KG_K * m.temp
+        grt = m.grt  # n R T: a mass flow's pressure rate, eq. (10)-(11) with the polytropic n
         E = {
             "chamber_p": np.array([grt / vp, 0, 0, 0, 0]),  # kg/s into p, eq. (10)
             "chamber_n": np.array([0, grt / vn, 0, 0, 0]),  # kg/s into n, eq. (11)

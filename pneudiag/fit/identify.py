@@ -67,22 +67,32 @@ from ..errors import EXIT_INPUT_ERROR, PneudiagError, UsageError
 from ..logdata import ActuatorLog
 from ..model.actuator import ActuatorModel
 from ..model.params import GAMMA_AIR, R_AIR_J_PER_KG_K, Rig
+from ..model.valve import P_CRIT
 from ..model.valve import orifice_flow
+from .friction import fit_regression, r2, stribeck_column, worst_regions
 from .signals import END_STOP_MARGIN_M, Smoother, dilate, noise_std, odd_window, spool_opening
 
 # --- the parameters -------------------------------------------------------------------------
 
-FORCE_KEYS = ("load.moving_mass_kg", "load.viscous_friction_N_s_per_m", "load.coulomb_friction_N")
+FORCE_KEYS = ("load.moving_mass_kg", "load.viscous_friction_N_s_per_m", "load.coulomb_friction_N",
+              "load.load_force_N", "load.load_force_slope_N_per_m", "load.stribeck_friction_N",
+              "load.stribeck_velocity_m_per_s")
+SIGNED_KEYS = ("load.load_force_N", "load.load_force_slope_N_per_m")  # may be negative or zero
 MASS_KEYS = ("cylinder.dead_volume_p_m3", "cylinder.dead_volume_n_m3", "valve.max_orifice_area_m2",
-             "valve.null_leak_area_m2", "valve.null_V")
+             "valve.null_leak_area_m2", "valve.null_V", "valve.critical_pressure_ratio", "cylinder.polytropic_index")
 NOISE_KEYS = ("sensors.position_noise_m", "sensors.pressure_noise_Pa", "sensors.acceleration_noise_m_per_s2")
 SUPPLY_KEY = "supply.supply_pressure_Pa"
 NOT_REQUESTED = "not requested"
 GAIN_KEY = "valve.gain_kg_per_s_per_V"  # K of eq. (15): derived from max_orifice_area_m2, not a rig field
 IDENTIFIABLE = MASS_KEYS[2:4] + MASS_KEYS[4:] + FORCE_KEYS + MASS_KEYS[:2] + NOISE_KEYS + (SUPPLY_KEY,)
+# Derived rows of the result (not rig fields of their own): the ISO 6358 sonic conductance.
+CONDUCTANCE_KEY = "valve.sonic_conductance_m3_per_s_Pa"
 UNITS = {
     "valve.max_orifice_area_m2": "m^2", GAIN_KEY: "kg/s/V", "valve.null_V": "V", "valve.null_leak_area_m2": "m^2",
     "load.moving_mass_kg": "kg", "load.viscous_friction_N_s_per_m": "N s/m", "load.coulomb_friction_N": "N",
+    "load.load_force_N": "N", "load.load_force_slope_N_per_m": "N/m", "load.stribeck_friction_N": "N",
+    "load.stribeck_velocity_m_per_s": "m/s", "valve.critical_pressure_ratio": "1", "cylinder.polytropic_index": "1",
+    CONDUCTANCE_KEY: "m^3/(s Pa)",
     "cylinder.dead_volume_p_m3": "m^3", "cylinder.dead_volume_n_m3": "m^3",
     "sensors.position_noise_m": "m", "sensors.pressure_noise_Pa": "Pa", "sensors.acceleration_noise_m_per_s2": "m/s^2",
     SUPPLY_KEY: "Pa",
@@ -107,6 +117,10 @@ NULL_SEARCH_V = 1.0  # the null is searched within +-1 V of the start rig's
 NULL_GRID_V = 0.02  # the fine grid; the coarse one is 5 times wider
 MAX_REL_STDERR = 0.30
 MAX_NULL_STDERR_V = 0.05
+MAX_B_STDERR = 0.05  # the valve's critical ratio b (absolute)
+MAX_POLY_STDERR = 0.05  # the polytropic index (absolute)
+POLY_RANGE = (1.0, GAMMA_AIR)  # isothermal .. adiabatic (the rig file's limits)
+POLY_FIT_RANGE = (0.8, 1.7)  # the fit's bounds: wider, so that a limit is not a bound
 POOR_R2 = 0.5  # an equation that explains less than this gets a note
 HAC_BLOCK_WINDOWS = 8  # batch-means blocks of 8 filter windows
 
@@ -173,10 +187,17 @@ def with_values(rig: Rig, values: dict[str, float]) -> Rig:
 @dataclass
 class _Force:
     target: np.ndarray  # net pneumatic force (N), smoothed
-    regressors: np.ndarray  # (n, 3): x_ddot, x_dot, smoothed tanh(x_dot / v_eps)
+    regressors: np.ndarray  # (n, 5): x_ddot, x_dot, smoothed tanh(x_dot / v_eps), -1 (load), -x (its slope)
     rows: np.ndarray  # usable samples
     window: int
-    noise_var: np.ndarray  # (3,) variance of each regressor's noise per sample (errors in variables)
+    noise_var: np.ndarray  # (5,) variance of each regressor's noise per sample (errors in variables)
+    v: np.ndarray  # SG velocity (before smoothing again), for the Stribeck column
+    smoother: Smoother
+    v_eps: float
+
+    def stribeck(self, v_s: float) -> np.ndarray:
+        """The Stribeck column at the usable rows, smoothed like the Coulomb column."""
+        return self.smoother(stribeck_column(self.v, self.v_eps, v_s))[self.rows]
 
 
 @dataclass
@@ -184,9 +205,18 @@ class _Chamber:
     name: str  # "p" or "n"
     rate: np.ndarray  # measured dP/dt (Pa/s), SG derivative
     pressure: np.ndarray  # smoothed
-    q_in: np.ndarray  # eq. (1) per unit area at the sampled pressures: supply -> chamber
+    q_in: np.ndarray  # eq. (1) per unit area at the sampled pressures: supply -> chamber (start rig's b)
     q_out: np.ndarray  # chamber -> exhaust
     rows: np.ndarray
+    p_sampled: np.ndarray  # the sampled pressure (NaN filled), for q at another critical ratio b
+    supply: np.ndarray | float  # the supply pressure (logged, or the rig's)
+
+    def flows(self, b: float, b0: float, p_atm: float, temp: float) -> tuple[np.ndarray, np.ndarray]:
+        """q_in, q_out (eq. 1 per unit area) with the valve's critical ratio b (ISO 6358)."""
+        if b == b0:
+            return self.q_in, self.q_out
+        return (orifice_flow(1.0, self.supply, self.p_sampled, temp, b),
+                orifice_flow(1.0, self.p_sampled, p_atm, temp, b))
 
 
 @dataclass
@@ -279,8 +309,10 @@ def _prepare(name: str, act: ActuatorLog, model: ActuatorModel) -> _Log:
         # var(noise) / var(regressor): a few % for b at slow speeds. Its variance follows
         # from the signals' noise levels and is taken off the normal equations (_fit_force).
         var_acc = (_total_noise(act, "acceleration") * sm.noise_gain(0)) ** 2 if with_acc else (sx * sm.noise_gain(2)) ** 2
-        noise_var = np.array([var_acc, (sx * sm.noise_gain(1)) ** 2, 0.0])
-        force = _Force(target, np.column_stack([acc, v, coul]), rows, w, noise_var)
+        noise_var = np.array([var_acc, (sx * sm.noise_gain(1)) ** 2, 0.0, 0.0, (sx * sm.noise_gain(0)) ** 2])
+        # eq. (12) with the load: pneumatic force = M x_ddot + friction - (F_L + k_L x)
+        load_cols = np.column_stack([-np.ones(n), -sm(x)])
+        force = _Force(target, np.column_stack([acc, v, coul, load_cols]), rows, w, noise_var, v, sm, model.v_eps)
         moving = int(rows.sum())
         if moving >= need:
             excited["motion"] = f"{moving * dt:.1f} s in motion"
@@ -317,7 +349,7 @@ def _prepare(name: str, act: ActuatorLog, model: ActuatorModel) -> _Log:
             rate = sm(p_raw, 1)
             q_in = orifice_flow(1.0, supply, p_filled, model.temp, model.b)  # eq. (1), supply -> chamber
             q_out = orifice_flow(1.0, p_filled, model.p_atm, model.temp, model.b)  # chamber -> exhaust
-            chambers.append(_Chamber(c, rate, sm(p_raw), q_in, q_out, rows))
+            chambers.append(_Chamber(c, rate, sm(p_raw), q_in, q_out, rows, p_filled, supply))
             if rows.any():
                 rate_rms = max(rate_rms, float(np.sqrt(np.mean(rate[rows] ** 2))))
         u_ok = u[np.isfinite(u)]
@@ -373,6 +405,11 @@ def _r2(y: np.ndarray, e: np.ndarray) -> float:
 
 
 def _fit_force(logs: list[_Log], start: Rig, free: list[str], out: dict, quality: dict, notes: list[str]) -> None:
+    """Eq. (12) with the load and Stribeck friction, by fit.friction.fit_regression:
+    pneumatic force = M x_ddot + b x_dot + F_c tanh(x_dot/v_eps) + F_s S(x_dot; v_s) - F_L - k_L x,
+    linear in (M, b, F_c, F_L, k_L, F_s); v_s by variable projection. The load F_L is a
+    constant offset of the balance: it separates from Coulomb friction (an odd function of
+    the velocity) given motion in both directions."""
     usable = [lg for lg in logs if lg.force is not None and "motion" in lg.excited]
     if not free:
         return
@@ -382,70 +419,107 @@ def _fit_force(logs: list[_Log], start: Rig, free: list[str], out: dict, quality
             out[key] = (None, None, f"not excited: {reasons}")
         return
     theta_start = np.array([rig_value(start, k) for k in FORCE_KEYS])
-    X = np.vstack([lg.force.regressors[lg.force.rows] for lg in usable])
+    X = np.vstack([lg.force.regressors[lg.force.rows] for lg in usable])  # columns 0-4 of FORCE_KEYS
     y = np.concatenate([lg.force.target[lg.force.rows] for lg in usable])
     lengths = [int(lg.force.rows.sum()) for lg in usable]
     noise = sum(n * lg.force.noise_var for n, lg in zip(lengths, usable))  # sum over rows of E[noise^2]
     blocks = _block_ids(lengths, HAC_BLOCK_WINDOWS * usable[0].force.window)
+    v_all = np.concatenate([lg.force.v[lg.force.rows] for lg in usable])
+
+    def stribeck(v_s: float) -> np.ndarray:
+        return np.concatenate([lg.force.stribeck(v_s) for lg in usable])
+
     refused: dict[str, str] = {}
+    theta = theta_start.copy()
+    cov_of: dict[int, float] = {}
     for _ in range(len(FORCE_KEYS) + 1):
-        idx = [i for i, k in enumerate(FORCE_KEYS) if k in free and k not in refused]
-        fixed = [i for i in range(3) if i not in idx]
-        rhs = y - X[:, fixed] @ theta_start[fixed]
+        free_now = [i for i, k in enumerate(FORCE_KEYS) if k in free and k not in refused]
+        lin = [i for i in free_now if i < 5]
+        fs_free, vs_free = 5 in free_now, 6 in free_now and 5 in free_now
         theta = theta_start.copy()
-        cov = np.zeros((0, 0))
+        # Held parameters move to the right-hand side (the Stribeck term at its start values).
+        held = [i for i in range(5) if i not in lin]
+        rhs = y - X[:, held] @ theta_start[held]
+        if not fs_free and theta_start[5] != 0.0:
+            rhs = rhs - theta_start[5] * stribeck(theta_start[6])
+        cols = X[:, lin]
+        col_noise = noise[lin]
+        if fs_free and not vs_free:  # F_s alone: an ordinary column at the held v_s
+            cols = np.column_stack([cols, stribeck(theta_start[6])])
+            col_noise = np.append(col_noise, 0.0)
+        fit = fit_regression(rhs, cols, col_noise, blocks, stribeck if vs_free else None)
+        order = lin + ([5] if fs_free else []) + ([6] if vs_free else [])
         newly = {}
-        if idx:
-            A = X[:, idx]
-            # Least squares with the regressors' noise taken off the normal equations
-            # (the errors-in-variables correction): (A'A - sum E[xi xi']) theta = A' y.
-            normal = A.T @ A - np.diag(noise[idx])
-            scale = np.sqrt(np.maximum(np.diag(A.T @ A), 1e-300))
-            normal_s = normal / np.outer(scale, scale)
-            if np.linalg.eigvalsh(normal_s).min() <= 1e-9:
-                for i in idx:
-                    newly[FORCE_KEYS[i]] = "the regressors are buried in their own noise: " + _force_hint(FORCE_KEYS[i], X, usable)
-            else:
-                theta[idx] = np.linalg.solve(normal_s, (A.T @ rhs) / scale) / scale
-                e = rhs - A @ theta[idx]
-                inv = np.linalg.inv(normal)
-                g = A * e[:, None]
-                nb = int(blocks.max()) + 1
-                G = np.column_stack([np.bincount(blocks, weights=g[:, j], minlength=nb) for j in range(len(idx))])
-                cov = inv @ (G.T @ G) @ inv
-        e = y - X @ theta
-        for j, i in enumerate(idx):
-            if newly:
-                break
-            key, value = FORCE_KEYS[i], theta[i]
-            se = math.sqrt(max(cov[j, j], 0.0))
-            if value <= 0:
-                newly[key] = f"came out {value:.3g} (not physical): " + _force_hint(key, X, usable)
-            elif se > MAX_REL_STDERR * abs(value):
-                newly[key] = (f"relative standard error {se / value:.0%} > {MAX_REL_STDERR:.0%}: "
-                              + _force_hint(key, X, usable))
+        if not fit.solvable:
+            for i in order:
+                newly[FORCE_KEYS[i]] = "the regressors are buried in their own noise: " + _force_hint(FORCE_KEYS[i], X, v_all, theta)
+        else:
+            values = list(fit.theta) + ([fit.v_s] if vs_free else [])
+            se_all = fit.stderr()
+            cov_of = {}
+            for j, i in enumerate(order):
+                theta[i] = values[j]
+                cov_of[i] = float(se_all[j])
+            for i in order:
+                key, value, se = FORCE_KEYS[i], theta[i], cov_of[i]
+                if key in SIGNED_KEYS:
+                    if se > MAX_REL_STDERR * abs(value):
+                        newly[key] = (f"{value:.3g} ± {se:.2g} {UNITS[key]}: not distinguishable from "
+                                      f"{'zero' if abs(value) < 2 * se else 'its noise'} "
+                                      f"(relative standard error > {MAX_REL_STDERR:.0%}): " + _force_hint(key, X, v_all, theta))
+                elif i == 6 and fit.v_s_at_edge:
+                    newly[key] = (f"the best v_s lies at the edge of the searched range ({value * 1e3:.3g} mm/s): "
+                                  + _force_hint(key, X, v_all, theta))
+                elif value <= 0:
+                    newly[key] = f"came out {value:.3g} (not physical): " + _force_hint(key, X, v_all, theta)
+                elif se > MAX_REL_STDERR * abs(value):
+                    newly[key] = (f"relative standard error {se / value:.0%} > {MAX_REL_STDERR:.0%}: "
+                                  + _force_hint(key, X, v_all, theta))
+            if FORCE_KEYS[5] in newly and 6 in order:  # no breakaway: its velocity means nothing either
+                newly[FORCE_KEYS[6]] = "no Stribeck breakaway identified (see load.stribeck_friction_N)"
+            fit_e = fit.residual
         if not newly:
             break
         refused.update(newly)
-    for j, i in enumerate(idx):
-        if FORCE_KEYS[i] in refused:
+    e = fit_e if fit.solvable else y - X @ theta_start[:5]
+    for i in order:
+        if FORCE_KEYS[i] in refused or not fit.solvable:
             continue
-        se = math.sqrt(max(cov[j, j], 0.0))
-        out[FORCE_KEYS[i]] = (theta[i], se, f"force balance (eq. 12), {len(y)} samples in motion from {len(usable)} log(s)")
+        out[FORCE_KEYS[i]] = (theta[i], cov_of[i], f"force balance (eq. 12), {len(y)} samples in motion from "
+                              f"{len(usable)} log(s)" + (" (v_s by variable projection)" if i == 6 else ""))
     for key, why in refused.items():
         out[key] = (None, None, why)
-    quality["force_balance_R2"] = _r2(y, e)
+    if FORCE_KEYS[5] in refused and FORCE_KEYS[5] in free:
+        v_min = float(np.min(np.abs(v_all))) if len(v_all) else float("nan")
+        notes.append(f"Stribeck friction not identified: the force balance uses motion faster than {v_min * 1e3:.0f} mm/s "
+                     "(clear of the Coulomb knee); a breakaway that decays within that speed does not show in it "
+                     "(slow constant-speed strokes excite it)")
+    quality["force_balance_R2"] = r2(y, e)
+    quality["force_balance_VAF_percent"] = 100.0 * max(r2(y, e), 0.0)
     quality["force_balance_rms_N"] = float(np.sqrt(np.mean(e**2)))
     quality["force_balance_samples"] = int(len(y))
+    quality["force_balance_worst_regions"] = worst_regions(y, e, {
+        "velocity": (v_all, "mm/s", 1e3), "position": (-X[:, 4], "mm", 1e3), "acceleration": (X[:, 0], "m/s^2", 1.0)})
 
 
-def _force_hint(key: str, X: np.ndarray, usable: list[_Log]) -> str:
+def _force_hint(key: str, X: np.ndarray, v: np.ndarray, theta: np.ndarray) -> str:
     if key == "load.moving_mass_kg":
         return f"the accelerations in motion (rms {np.sqrt(np.mean(X[:, 0] ** 2)):.2g} m/s^2) are too small to weigh the mass"
     if key == "load.viscous_friction_N_s_per_m":
-        v = np.abs(X[:, 1])
-        return (f"the speeds in motion ({np.percentile(v, 5) * 1e3:.0f}-{np.percentile(v, 95) * 1e3:.0f} mm/s) "
+        va = np.abs(v)
+        return (f"the speeds in motion ({np.percentile(va, 5) * 1e3:.0f}-{np.percentile(va, 95) * 1e3:.0f} mm/s) "
                 "do not separate viscous from Coulomb friction")
+    if key == "load.load_force_N":
+        return ("a constant load shows as the offset between the force needed to extend and to retract; "
+                "the logs do not separate it from friction (motion in both directions helps), or the rig has none")
+    if key == "load.load_force_slope_N_per_m":
+        x = -X[:, 4]
+        return (f"the position range in motion ({(x.max() - x.min()) * 1e3:.0f} mm) does not pin down a position-dependent "
+                "load (a spring), or the rig has none")
+    if key in ("load.stribeck_friction_N", "load.stribeck_velocity_m_per_s"):
+        va = np.abs(v)
+        return (f"the motion used is faster than {va.min() * 1e3:.0f} mm/s (5 % of it below "
+                f"{np.percentile(va, 5) * 1e3:.0f} mm/s): a breakaway above Coulomb that decays by then is not excited")
     return "the logs do not separate Coulomb from viscous friction (more slow motion in both directions helps)"
 
 
@@ -459,7 +533,7 @@ class _MassBalance:
     def __init__(self, logs: list[_Log], model: ActuatorModel):
         self.logs = [lg for lg in logs if lg.mass is not None and "valve" in lg.excited]
         self.model = model
-        self.g_rt = GAMMA_AIR * R_AIR_J_PER_KG_K * model.temp
+        self.rt = R_AIR_J_PER_KG_K * model.temp  # R T; times the polytropic n (theta[6]) in eq. (10)-(11)
         self.cmin, self.cmax = model.command_min_v, model.command_max_v
         # Rows: every MASS_DECIMATE-th usable sample. The filtered signals are correlated over a
         # window, so the rows left out carry almost no further information, and the fit is faster.
@@ -467,6 +541,16 @@ class _MassBalance:
                          for lg in self.logs for ch in lg.mass.chambers]
         self.y = np.concatenate([ch.rate[idx] for _, ch, idx in self.segments])
         self._cache: dict = {}
+        self._qcache: dict = {}
+
+    def _flows(self, ch: _Chamber, b: float):
+        """q_in, q_out at critical ratio b (cached: the fit asks for the same b many times)."""
+        key = (id(ch), float(b))
+        if key not in self._qcache:
+            if len(self._qcache) > 16:
+                self._qcache.clear()
+            self._qcache[key] = ch.flows(float(b), self.model.b, self.model.p_atm, self.model.temp)
+        return self._qcache[key]
 
     def half_range(self, null):
         return min(self.cmax - null, null - self.cmin)
@@ -493,18 +577,20 @@ class _MassBalance:
         """
         mdl = self.model
         s_pos, s_neg = self._opening(m, null)
+        q_in, q_out = self._flows(ch, theta[5])
+        poly = theta[6]  # polytropic n in place of gamma
         if ch.name == "p":  # edges supply->p opens with s > 0, p->exhaust with s < 0
             vol_raw = theta[0] + mdl.area_p * m.x_raw
             vol = theta[0] + mdl.area_p * m.x
-            motion = -GAMMA_AIR * ch.pressure * mdl.area_p * m.v / vol  # eq. (10)
-            phi = s_pos * ch.q_in - s_neg * ch.q_out
+            motion = -poly * ch.pressure * mdl.area_p * m.v / vol  # eq. (10)
+            phi = s_pos * q_in - s_neg * q_out
         else:
             vol_raw = theta[1] + mdl.area_n * (mdl.stroke - m.x_raw)
             vol = theta[1] + mdl.area_n * (mdl.stroke - m.x)
-            motion = GAMMA_AIR * ch.pressure * mdl.area_n * m.v / vol  # eq. (11), dV_n/dt = -A_n x_dot
-            phi = s_neg * ch.q_in - s_pos * ch.q_out
-        psi = ch.q_in - ch.q_out  # the underlap leak of both edges
-        flow = self.g_rt * (theta[2] * phi + theta[3] * psi) / vol_raw
+            motion = poly * ch.pressure * mdl.area_n * m.v / vol  # eq. (11), dV_n/dt = -A_n x_dot
+            phi = s_neg * q_in - s_pos * q_out
+        psi = q_in - q_out  # the underlap leak of both edges
+        flow = poly * self.rt * (theta[2] * phi + theta[3] * psi) / vol_raw  # n R T m_dot / V
         return flow, phi, psi, vol_raw, motion, vol
 
     def predict(self, theta) -> np.ndarray:
@@ -528,7 +614,14 @@ class _MassBalance:
                     else:
                         col = np.zeros(len(rows))
                 elif i in (2, 3):
-                    col = sm.at(self.g_rt * (phi if i == 2 else psi) / vol_raw, rows)
+                    col = sm.at(theta[6] * self.rt * (phi if i == 2 else psi) / vol_raw, rows)
+                elif i == 5:  # b: central difference of the flow term (both sides on the ISO 6358 ellipse)
+                    hb = 2e-3
+                    up = self._pieces(m, ch, _with(theta, 5, theta[5] + hb), theta[4])[0]
+                    dn = self._pieces(m, ch, _with(theta, 5, theta[5] - hb), theta[4])[0]
+                    col = sm.at((up - dn) / (2 * hb), rows)
+                elif i == 6:  # n: the whole predicted rate is proportional to it
+                    col = (sm.at(flow, rows) + motion[rows]) / theta[6]
                 else:
                     up = self._pieces(m, ch, theta, theta[4] + h)[0]
                     dn = self._pieces(m, ch, theta, theta[4] - h)[0]
@@ -543,18 +636,42 @@ class _MassBalance:
         residual (-/+ g P A nu / V) and the dead volume's Jacobian column (+/- g P A nu / V^2).
         Their product does not average out: sum_t (g P_t A)^2 var(nu) / V_t^3 per chamber.
         Least squares sets J' r = 0 and so biases the dead volumes; the corrected estimate
-        solves J' r = E[J' r] instead (see _fit_mass)."""
+        solves J' r = E[J' r] instead (see _fit_mass). The polytropic index's column (the
+        predicted rate / n) holds the same noise, -/+ P A nu / V, against the residual's +/- n P A nu / V:
+        E[J_n' r] = -sum_t n (P_t A / V_t)^2 var(nu), which biases n low (by ~5 % on the test rig's logs)."""
         out = np.zeros(len(idx))
         mdl = self.model
         for lg, ch, rows in self.segments:
             m = lg.mass
             i = 0 if ch.name == "p" else 1
-            if i not in idx:
+            if i not in idx and 6 not in idx:
                 continue
             area = mdl.area_p if ch.name == "p" else mdl.area_n
             vol = theta[0] + area * m.x[rows] if i == 0 else theta[1] + area * (mdl.stroke - m.x[rows])
-            out[idx.index(i)] += float(np.sum((GAMMA_AIR * ch.pressure[rows] * area) ** 2 * m.velocity_noise_var / vol**3))
+            pa2 = (ch.pressure[rows] * area) ** 2 * m.velocity_noise_var  # (P A)^2 var(nu)
+            if i in idx:
+                out[idx.index(i)] += float(np.sum(theta[6] ** 2 * pa2 / vol**3))
+            if 6 in idx:
+                out[idx.index(6)] -= float(np.sum(theta[6] * pa2 / vol**2))
         return out
+
+    def features(self, c: str, theta) -> dict:
+        """Operating-point features of chamber c's rows, for the worst-region table: spool
+        opening, pressure ratio P / P_s (the flow function's argument when filling), position, speed."""
+        parts = {"spool opening": [], "pressure ratio P/P_s": [], "position": [], "velocity": []}
+        for lg, ch, rows in self.segments:
+            if ch.name != c:
+                continue
+            m = lg.mass
+            s_open = spool_opening(m.command, theta[4], self.half_range(theta[4]), self.model.tau, m.dt)
+            supply = ch.supply if np.ndim(ch.supply) else np.full(lg.n, ch.supply)
+            parts["spool opening"].append(s_open[rows])
+            parts["pressure ratio P/P_s"].append((ch.pressure / supply)[rows])
+            parts["position"].append(m.x[rows])
+            parts["velocity"].append(m.v[rows])
+        units = {"spool opening": ("1", 1.0), "pressure ratio P/P_s": ("1", 1.0), "position": ("mm", 1e3),
+                 "velocity": ("mm/s", 1e3)}
+        return {k: (np.concatenate(v), *units[k]) for k, v in parts.items() if v}
 
     def valve_share(self, null) -> float:
         """Share of the used samples with the valve beyond VALVE_ACTIVE_OPENING off its null."""
@@ -585,8 +702,9 @@ class _MassBalance:
                 m, sm = lg.mass, lg.mass.smoother
                 _, phi, psi, vol_raw, motion, _ = self._pieces(m, ch, th, null)
                 held = sum(th[i] * r for i, r in ((2, phi), (3, psi)) if i not in free_area)
-                fixed.append(sm.at(self.g_rt * held / vol_raw, rows) + motion[rows])
-                cols.append([sm.at(self.g_rt * (phi if i == 2 else psi) / vol_raw, rows) for i in free_area])
+                grt = th[6] * self.rt
+                fixed.append(sm.at(grt * held / vol_raw, rows) + motion[rows])
+                cols.append([sm.at(grt * (phi if i == 2 else psi) / vol_raw, rows) for i in free_area])
             rhs = self.y - np.concatenate(fixed)
             if not free_area:
                 return float(rhs @ rhs)
@@ -602,6 +720,12 @@ class _MassBalance:
         best = float(fine[int(np.argmin([sse(u) for u in fine]))])
         self._cache.clear()
         return best, (best - lo < NULL_GRID_V / 2 or hi - best < NULL_GRID_V / 2)
+
+
+def _with(theta: np.ndarray, i: int, value: float) -> np.ndarray:
+    th = theta.copy()
+    th[i] = value
+    return th
 
 
 def _fit_mass(logs: list[_Log], start: Rig, model: ActuatorModel, free: list[str], out: dict, quality: dict,
@@ -621,14 +745,23 @@ def _fit_mass(logs: list[_Log], start: Rig, model: ActuatorModel, free: list[str
         if MASS_KEYS[i] in free and c not in present:
             refused[MASS_KEYS[i]] = f"no pressure_{c} channel in the usable logs"
     theta = theta_start.copy()
-    lower = np.array([0.0, 0.0, 1e-12, 0.0, model.command_min_v])
-    upper = np.array([1e-2, 1e-2, 1e-3, 1e-4, model.command_max_v])
+    # b on ISO 6358's range; n a little beyond isothermal..adiabatic, so that an estimate at a
+    # physical limit is seen with its spread instead of stopping on a bound (clipped below).
+    lower = np.array([0.0, 0.0, 1e-12, 0.0, model.command_min_v, 0.02, POLY_FIT_RANGE[0]])
+    upper = np.array([1e-2, 1e-2, 1e-3, 1e-4, model.command_max_v, 0.98, POLY_FIT_RANGE[1]])
     scale = np.array([max(theta_start[0], 1e-6), max(theta_start[1], 1e-6), max(theta_start[2], 1e-7),
-                      max(theta_start[3], 1e-9), 0.1])
+                      max(theta_start[3], 1e-9), 0.1, 0.05, 0.05])
+    b_start = theta_start[5]
+    if MASS_KEYS[5] in free and abs(theta_start[5] - P_CRIT) < 1e-3:
+        # Eq. (2)'s isentropic nozzle is the model at exactly b = 0.528; a fitted b is ISO 6358's
+        # ellipse, which at b = 0.5 lies within 3 % of eq. (2): start there.
+        theta_start[5] = 0.5
     blocks = mb.block_ids()
     cov, idx, e = np.zeros((0, 0)), [], mb.y - mb.predict(theta)
     for _ in range(len(MASS_KEYS) + 1):
         idx = [i for i, k in enumerate(MASS_KEYS) if k in free and k not in refused]
+        if MASS_KEYS[5] in refused:
+            theta_start[5] = b_start  # held: the start rig's valve
         theta = theta_start.copy()
         if not idx:
             cov = np.zeros((0, 0))
@@ -685,6 +818,13 @@ def _fit_mass(logs: list[_Log], start: Rig, model: ActuatorModel, free: list[str
             elif at_bound:
                 newly[key] = (f"the fit ran into its bound ({_bound_text(value, lo[j], hi[j])}): "
                               "the logs do not pin it down" + _mass_hint(i))
+            elif i == 5 and se > MAX_B_STDERR:
+                newly[key] = f"standard error {se:.3f} > {MAX_B_STDERR}" + _mass_hint(i)
+            elif i == 6 and se > MAX_POLY_STDERR:
+                newly[key] = f"standard error {se:.3f} > {MAX_POLY_STDERR}" + _mass_hint(i)
+            elif i == 6 and not POLY_RANGE[0] - 2 * se <= value <= POLY_RANGE[1] + 2 * se:
+                newly[key] = (f"came out {value:.3f} ± {se:.3f}, outside {POLY_RANGE[0]}..{POLY_RANGE[1]} (isothermal.."
+                              "adiabatic): the mass balance lacks something (heat transfer, a held volume or the supply)")
             elif se > MAX_REL_STDERR * abs(value):
                 newly[key] = f"relative standard error {se / abs(value):.0%} > {MAX_REL_STDERR:.0%}" + _mass_hint(i)
         if not newly:
@@ -692,9 +832,15 @@ def _fit_mass(logs: list[_Log], start: Rig, model: ActuatorModel, free: list[str
         refused.update(newly)
     used = sum(len(lg.mass.chambers) for lg in mb.logs)
     for j, i in enumerate(idx):
-        out[MASS_KEYS[i]] = (theta[i], math.sqrt(max(cov[j, j], 0.0)),
-                             f"chamber mass balances (eq. 10-11), {len(mb.y)} samples of {used} chamber(s) "
-                             f"from {len(mb.logs)} log(s)")
+        how = (f"chamber mass balances (eq. 10-11), {len(mb.y)} samples of {used} chamber(s) "
+               f"from {len(mb.logs)} log(s)")
+        value = theta[i]
+        if i == 6 and not POLY_RANGE[0] <= value <= POLY_RANGE[1]:  # within 2 standard errors of a limit
+            how += f"; fitted {value:.3f}, within its spread of the physical limit, set to it"
+            value = min(max(value, POLY_RANGE[0]), POLY_RANGE[1])
+        if i == 5:
+            how += "; ISO 6358 subsonic ellipse with this b"
+        out[MASS_KEYS[i]] = (value, math.sqrt(max(cov[j, j], 0.0)), how)
     for key, why in refused.items():
         out[key] = (None, None, why)
     # Quality per chamber, at the final parameters.
@@ -709,12 +855,17 @@ def _fit_mass(logs: list[_Log], start: Rig, model: ActuatorModel, free: list[str
         yy = np.concatenate([p[0] for p in parts])
         pp = np.concatenate([p[1] for p in parts])
         quality[f"mass_balance_{c}_R2"] = _r2(yy, yy - pp)
+        quality[f"mass_balance_{c}_VAF_percent"] = 100.0 * max(_r2(yy, yy - pp), 0.0)
         quality[f"mass_balance_{c}_rms_Pa_per_s"] = float(np.sqrt(np.mean((yy - pp) ** 2)))
+        quality[f"mass_balance_{c}_worst_regions"] = worst_regions(yy, yy - pp, mb.features(c, theta))
     quality["mass_balance_samples"] = int(len(mb.y))
 
 
 def _mass_hint(i: int) -> str:
     return {
+        5: (" (the valve's critical ratio shows in how the flow saturates with the pressure ratio: it needs the "
+            "valve well open at both choked and near-balanced pressure ratios)"),
+        6: " (the polytropic index shows in the pressure change that motion causes with the valve near its null)",
         0: " (the pressure transients of chamber p are too small for its dead volume to show)",
         1: " (the pressure transients of chamber n are too small for its dead volume to show)",
         2: " (the valve is not opened enough)",

@@ -3,12 +3,16 @@
 State, in the paper's order plus the spool: ``[P_p, P_n, x, x_dot, s]`` (Pa, Pa, m, m/s,
 spool opening in [-1, 1]).
 
-Chamber pressure, eq. (9) solved for dP/dt with V_p = V_p0 + A_p x, V_n = V_n0 + A_n (L - x):
-    dP_p/dt = gamma R T / V_p * m_dot_p - gamma P_p A_p x_dot / V_p
-    dP_n/dt = gamma R T / V_n * m_dot_n + gamma P_n A_n x_dot / V_n
-Force balance, eq. (12), with unequal areas, the rod's side open to atmosphere, viscous and
-(smoothed) Coulomb friction:
-    M x_ddot = P_p A_p - P_n A_n - P_atm (A_p - A_n) - b x_dot - F_c tanh(x_dot / v_eps)
+Chamber pressure, eq. (9) solved for dP/dt with V_p = V_p0 + A_p x, V_n = V_n0 + A_n (L - x),
+and the polytropic exponent n (``cylinder.polytropic_index``) in place of gamma: the paper's
+adiabatic chamber is n = gamma = 1.4; heat exchange with the walls lowers it towards 1:
+    dP_p/dt = n R T / V_p * m_dot_p - n P_p A_p x_dot / V_p
+    dP_n/dt = n R T / V_n * m_dot_n + n P_n A_n x_dot / V_n
+Force balance, eq. (12), with unequal areas, the rod's side open to atmosphere, an external
+load F_L + k_L x (positive extending: gravity on a vertical axis, a spring), viscous and
+(smoothed) Coulomb friction with an optional Stribeck breakaway F_s:
+    M x_ddot = P_p A_p - P_n A_n - P_atm (A_p - A_n) + F_L + k_L x
+               - b x_dot - (F_c + F_s exp(-(x_dot / v_s)^2)) tanh(x_dot / v_eps)
 Spool: first-order lag, ds/dt = (s_cmd - s) / tau.
 End stops at x = 0 and x = L are hard: the piston stops there (a plastic impact).
 
@@ -25,15 +29,17 @@ from dataclasses import astuple, dataclass
 import numpy as np
 from numba import njit
 
-from .params import GAMMA_AIR, R_AIR_J_PER_KG_K, Rig
+from .params import R_AIR_J_PER_KG_K, Rig
 from .valve import edge_areas, orifice
 
 N_STATES = 5
 PP, PN, X, V, S = range(N_STATES)
 
 # Packed parameter vector, for the compiled kernels.
+# Fields 16-20 (polytropic index, load, Stribeck) were appended, so older indices hold.
 (P_AREA_P, P_AREA_N, P_STROKE, P_V0P, P_V0N, P_MASS, P_VISC, P_COUL, P_VEPS, P_AMAX, P_ALEAK,
- P_B, P_TAU, P_PS, P_PATM, P_TEMP) = range(16)
+ P_B, P_TAU, P_PS, P_PATM, P_TEMP, P_POLY, P_LOAD, P_LOAD_SLOPE, P_STRIBECK, P_VSTRIBECK) = range(21)
+N_PARAMS = 21
 # Packed plant-fault vector (PlantFaults field order).
 F_GAIN, F_LEAK_P, F_LEAK_N, F_LEAK_INT, F_SUPPLY_DROP, F_FRICTION = range(6)
 
@@ -72,12 +78,32 @@ def chamber_flows(pp, pn, s, P, F):
     return m_p, m_n
 
 
+@njit(cache=True, inline="always")
+def stribeck_level(v, P):
+    """The friction level that the tanh switches: F_c + F_s exp(-(v / v_s)^2), and its slope in v.
+
+    F_s = 0 (the default) skips the exponential: the plain Coulomb law, to the bit."""
+    fs = P[P_STRIBECK]
+    if fs == 0.0:
+        return P[P_COUL], 0.0
+    r = v / P[P_VSTRIBECK]
+    es = math.exp(-r * r)  # Stribeck curve: the breakaway decays with speed
+    return P[P_COUL] + fs * es, -2.0 * fs * es * r / P[P_VSTRIBECK]  # d/dv of F_s exp(-(v/v_s)^2)
+
+
+@njit(cache=True, inline="always")
+def load_force(x, P):
+    """External force on the rod (N, positive extending): F_L + k_L x."""
+    return P[P_LOAD] + P[P_LOAD_SLOPE] * x
+
+
 @njit(cache=True)
-def raw_acceleration(pp, pn, v, P, F):
-    """Eq. (12) solved for x_ddot, before the end stops."""
-    force = pp * P[P_AREA_P] - pn * P[P_AREA_N] - P[P_PATM] * (P[P_AREA_P] - P[P_AREA_N])
-    friction = F[F_FRICTION] * (P[P_VISC] * v + P[P_COUL] * math.tanh(v / P[P_VEPS]))
-    return (force - friction) / P[P_MASS]
+def raw_acceleration(pp, pn, x, v, P, F):
+    """Eq. (12) with the load and Stribeck friction solved for x_ddot, before the end stops."""
+    force = pp * P[P_AREA_P] - pn * P[P_AREA_N] - P[P_PATM] * (P[P_AREA_P] - P[P_AREA_N])  # pneumatic
+    level, _ = stribeck_level(v, P)
+    friction = F[F_FRICTION] * (P[P_VISC] * v + level * math.tanh(v / P[P_VEPS]))
+    return (force + load_force(x, P) - friction) / P[P_MASS]
 
 
 @njit(cache=True)
@@ -86,18 +112,19 @@ def derivatives(y, s_cmd, frozen, P, F, out):
     pp, pn, x, v, s = y[0], y[1], y[2], y[3], y[4]
     # In contact with an end stop the stop takes any motion into it, inside a Runge-Kutta
     # step too: otherwise the stages see a virtual motion into the stop whose volume change
-    # (gamma P A v / V) biases the held chamber pressures by tens of kPa.
+    # (n P A v / V) biases the held chamber pressures by tens of kPa.
     at_stop = (x >= P[P_STROKE] and v >= 0.0) or (x <= 0.0 and v <= 0.0)
     if at_stop:
         v = 0.0
     vp = P[P_V0P] + P[P_AREA_P] * x
     vn = P[P_V0N] + P[P_AREA_N] * (P[P_STROKE] - x)
     m_p, m_n = chamber_flows(pp, pn, s, P, F)
-    grt = GAMMA_AIR * R_AIR_J_PER_KG_K * P[P_TEMP]
-    out[0] = grt / vp * m_p - GAMMA_AIR * pp * P[P_AREA_P] * v / vp  # eq. (10)
-    out[1] = grt / vn * m_n + GAMMA_AIR * pn * P[P_AREA_N] * v / vn  # eq. (11), dV_n/dt = -A_n x_dot
+    poly = P[P_POLY]  # polytropic n in place of gamma
+    grt = poly * R_AIR_J_PER_KG_K * P[P_TEMP]
+    out[0] = grt / vp * m_p - poly * pp * P[P_AREA_P] * v / vp  # eq. (10)
+    out[1] = grt / vn * m_n + poly * pn * P[P_AREA_N] * v / vn  # eq. (11), dV_n/dt = -A_n x_dot
     out[2] = v
-    a = raw_acceleration(pp, pn, v, P, F)  # eq. (12)
+    a = raw_acceleration(pp, pn, x, v, P, F)  # eq. (12)
     if at_stop:  # held there unless the net force pulls the piston away
         a = min(a, 0.0) if x > 0.0 else max(a, 0.0)
     out[3] = a
@@ -139,7 +166,7 @@ def rk4_step(y, s_cmd, frozen, dt, P, F, work):
 @njit(cache=True)
 def measured_acceleration(y, P, F):
     """Acceleration as an accelerometer on the rod sees it: zero while held against a stop."""
-    a = raw_acceleration(y[0], y[1], y[3], P, F)
+    a = raw_acceleration(y[0], y[1], y[2], y[3], P, F)
     if y[2] <= 0.0 and a < 0.0 and y[3] <= 0.0:
         return 0.0
     if y[2] >= P[P_STROKE] and a > 0.0 and y[3] >= 0.0:
@@ -178,6 +205,10 @@ class ActuatorModel:
         self.v0_p, self.v0_n = c.dead_volume_p_m3, c.dead_volume_n_m3
         self.mass, self.viscous, self.coulomb = ld.moving_mass_kg, ld.viscous_friction_N_s_per_m, ld.coulomb_friction_N
         self.v_eps = ld.coulomb_smoothing_m_per_s
+        self.stribeck, self.v_stribeck = ld.stribeck_friction_N, ld.stribeck_velocity_m_per_s
+        self.load, self.load_slope = ld.load_force_N, ld.load_force_slope_N_per_m
+        self.poly = c.polytropic_index
+        self.grt = self.poly * R_AIR_J_PER_KG_K * sp.temperature_K  # n R T of eq. (10)-(11)
         self.max_area, self.leak_area = vl.max_orifice_area_m2, vl.null_leak_area_m2
         self.b, self.tau = vl.critical_pressure_ratio, vl.spool_time_constant_s
         self.null_v, self.half_range_v = vl.null_V, vl.half_range_V
@@ -187,7 +218,8 @@ class ActuatorModel:
         self.params = np.array([
             self.area_p, self.area_n, self.stroke, self.v0_p, self.v0_n, self.mass, self.viscous,
             self.coulomb, self.v_eps, self.max_area, self.leak_area, self.b, self.tau,
-            self.p_supply, self.p_atm, self.temp,
+            self.p_supply, self.p_atm, self.temp, self.poly, self.load, self.load_slope, self.stribeck,
+            self.v_stribeck,
         ])
 
     def volumes(self, x):
@@ -199,7 +231,14 @@ class ActuatorModel:
         return pp * self.area_p - pn * self.area_n - self.p_atm * (self.area_p - self.area_n)
 
     def friction(self, v, factor=1.0):
-        return factor * (self.viscous * v + self.coulomb * np.tanh(v / self.v_eps))
+        """Viscous, Coulomb and Stribeck friction (N) at velocity v, eq. (12)."""
+        v = np.asarray(v, float)
+        level = self.coulomb + self.stribeck * np.exp(-((v / self.v_stribeck) ** 2))
+        return factor * (self.viscous * v + level * np.tanh(v / self.v_eps))
+
+    def external_force(self, x):
+        """The load on the rod (N, positive extending) at position x: F_L + k_L x."""
+        return self.load + self.load_slope * np.asarray(x, float)
 
     def opening_command(self, command_v, null_shift_v=0.0):
         """Spool opening the valve electronics ask for at ``command_v`` (the input of eq. 15)."""
@@ -232,7 +271,7 @@ class ActuatorModel:
         """Integrator substeps per sample, keeping RK4 well inside its stability region.
 
         The stiffest modes are the spool lag (1/tau), Coulomb friction's smoothing
-        (F_c / (v_eps M)) and a small chamber behind the laminar orifice region.
+        ((F_c + F_s) / (v_eps M)) and a small chamber behind the laminar orifice region.
         """
-        h = min(self.tau / 2.0, self.v_eps * self.mass / max(self.coulomb, 1e-9) / 2.0, 5e-4)
+        h = min(self.tau / 2.0, self.v_eps * self.mass / max(self.coulomb + self.stribeck, 1e-9) / 2.0, 5e-4)
         return max(1, int(math.ceil(dt / h - 1e-9)))

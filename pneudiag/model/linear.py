@@ -1,7 +1,8 @@
 """The linearised model, eq. (13)-(20), at any operating point, and its discretisation.
 
 State (the paper's order): dx = [dP_p, dP_n, dx, dx_dot]; input: du, the valve command in V.
-The paper linearises at rest at the valve null with equal areas, which gives eq. (20):
+The paper linearises at rest at the valve null with equal areas, adiabatic air (g = gamma;
+here g is the polytropic index n) and no load, which gives eq. (20):
 
     A = [[0, 0, 0, -g A P_p0/V_p0],          B = [[ K g R T / V_p0],
          [0, 0, 0,  g A P_n0/V_n0],               [-K g R T / V_n0],
@@ -10,7 +11,8 @@ The paper linearises at rest at the valve null with equal areas, which gives eq.
 
 Here the same derivation is carried out without those restrictions: unequal areas
 (A_p, A_n), the valve's flow-pressure coefficients d m_dot/d P (which the paper drops,
-eq. 15), the volume terms that appear when the piston moves (x_dot0 != 0), and the valve
+eq. 15), the volume terms that appear when the piston moves (x_dot0 != 0), a load's
+position slope k_L / M in A[3, 2], the Stribeck term's slope in the damping, and the valve
 gain K = d m_dot / d u taken from the flow function at the operating point instead of a
 datasheet constant. At the paper's point (x_dot0 = 0, valve centred, no underlap leak)
 every extra term vanishes and eq. (20) is recovered exactly; `tests/test_linear.py` checks
@@ -31,9 +33,9 @@ from numba import njit
 from scipy.linalg import expm
 
 from .actuator import (F_FRICTION, F_GAIN, F_LEAK_INT, F_LEAK_N, F_LEAK_P, F_SUPPLY_DROP, HEALTHY, P_AMAX, P_ALEAK,
-                       P_AREA_N, P_AREA_P, P_B, P_COUL, P_MASS, P_PATM, P_PS, P_STROKE, P_TEMP, P_V0N, P_V0P, P_VEPS,
-                       P_VISC, ActuatorModel, PlantFaults)
-from .params import GAMMA_AIR, R_AIR_J_PER_KG_K
+                       P_AREA_N, P_AREA_P, P_B, P_LOAD, P_LOAD_SLOPE, P_MASS, P_PATM, P_POLY, P_PS, P_STROKE, P_TEMP,
+                       P_V0N, P_V0P, P_VEPS, P_VISC, ActuatorModel, PlantFaults, stribeck_level)
+from .params import R_AIR_J_PER_KG_K
 from .valve import _orifice_c, edge_area_slopes, edge_areas
 
 STATE_NAMES = ("pressure_p", "pressure_n", "position", "velocity")
@@ -61,9 +63,10 @@ class LinearModel:
 
 
 @njit(cache=True)
-def force_balance(pp, pn, v, P, F):
-    """Eq. (12) solved for x_ddot (actuator.raw_acceleration) and sech^2(v / v_eps), the
-    smoothed Coulomb term's slope, from one exponential instead of a tanh and a cosh.
+def force_balance(pp, pn, x, v, P, F):
+    """Eq. (12) solved for x_ddot (actuator.raw_acceleration), and the slope of the
+    Coulomb-Stribeck term d/dv [(F_c + F_s e^-(v/v_s)^2) tanh(v / v_eps)] (N s/m), the tanh
+    and sech^2 from one exponential instead of a tanh and a cosh.
 
     (1 - e) / (1 + e) with e = exp(-2 |v| / v_eps) is tanh to a few ulps in absolute terms,
     which is what the force sum sees."""
@@ -72,9 +75,12 @@ def force_balance(pp, pn, v, P, F):
     th = (1.0 - e) / (1.0 + e)
     if xv < 0.0:
         th = -th
+    sech2 = 4.0 * e / ((1.0 + e) * (1.0 + e))
+    level, dlevel = stribeck_level(v, P)  # F_c + F_s exp(-(v/v_s)^2), its slope
     force = pp * P[P_AREA_P] - pn * P[P_AREA_N] - P[P_PATM] * (P[P_AREA_P] - P[P_AREA_N])
-    friction = F[F_FRICTION] * (P[P_VISC] * v + P[P_COUL] * th)
-    return (force - friction) / P[P_MASS], 4.0 * e / ((1.0 + e) * (1.0 + e))
+    friction = F[F_FRICTION] * (P[P_VISC] * v + level * th)
+    acc = (force + P[P_LOAD] + P[P_LOAD_SLOPE] * x - friction) / P[P_MASS]  # the load F_L + k_L x
+    return acc, level / P[P_VEPS] * sech2 + dlevel * th  # product rule on level * tanh
 
 
 @njit(cache=True)
@@ -84,7 +90,7 @@ def jacobian(pp, pn, x, v, s, P, F, smooth_coulomb, A, dfds, f0):
     Fills ``A`` (4x4, d f / d state), ``dfds`` (4, d f / d s) and ``f0`` (4, f itself).
     Compiled: the observers re-linearise at every sample. Eq. numbers as in the paper.
     """
-    g = GAMMA_AIR
+    g = P[P_POLY]  # polytropic n in place of gamma in eq. (10)-(11)
     T, b, pa = P[P_TEMP], P[P_B], P[P_PATM]
     ps = P[P_PS] - F[F_SUPPLY_DROP]
     gain = F[F_GAIN]
@@ -121,10 +127,10 @@ def jacobian(pp, pn, x, v, s, P, F, smooth_coulomb, A, dfds, f0):
     ganv = g * an * ivn
     dpp = gp * m_p - gapv * pp * v  # eq. (10)
     dpn = gn * m_n + ganv * pn * v  # eq. (11)
-    acc, sech2 = force_balance(pp, pn, v, P, F)  # eq. (12)
+    acc, dcoul = force_balance(pp, pn, x, v, P, F)  # eq. (12)
     damping = P[P_VISC]
     if smooth_coulomb:
-        damping += P[P_COUL] / P[P_VEPS] * sech2
+        damping += dcoul  # the smoothed Coulomb-Stribeck term's slope
     damping *= F[F_FRICTION]
     A[0, 0] = gp * dmp_dpp - gapv * v  # eq. (17) plus flow-pressure and moving terms
     A[0, 1] = gp * dmp_dpn
@@ -140,7 +146,7 @@ def jacobian(pp, pn, x, v, s, P, F, smooth_coulomb, A, dfds, f0):
     A[2, 3] = 1.0
     A[3, 0] = ap * im  # eq. (19)
     A[3, 1] = -an * im
-    A[3, 2] = 0.0
+    A[3, 2] = P[P_LOAD_SLOPE] * im  # d(F_L + k_L x)/dx / M
     A[3, 3] = -damping * im
     dfds[0] = gp * gain * (d_sp * q_sp - d_pe * q_pe)  # eq. (17): K g R T / V_p, K per unit opening
     dfds[1] = gn * gain * (d_sn * q_sn - d_ne * q_ne)  # eq. (18)
@@ -166,9 +172,9 @@ def linearise(model: ActuatorModel, point: OperatingPoint, coulomb: str = "smoot
     jacobian(float(point.pressure_p_Pa), float(point.pressure_n_Pa), float(point.position_m),
              float(point.velocity_m_per_s), s, model.params, faults.vector(), coulomb == "smooth", A, dfds, f0)
     B = (dfds * ds_du).reshape(4, 1)
-    # K of eq. (15): d m_dot / d u per chamber, recovered from B = K g R T / V.
+    # K of eq. (15): d m_dot / d u per chamber, recovered from B = K n R T / V.
     vp, vn = model.volumes(point.position_m)
-    grt = GAMMA_AIR * model.rt
+    grt = model.grt
     return LinearModel(A=A, B=B, f0=f0, point=point, valve_gain_p=float(B[0, 0] * vp / grt),
                        valve_gain_n=float(B[1, 0] * vn / grt))
 

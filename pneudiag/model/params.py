@@ -26,6 +26,10 @@ class Cylinder:
     # Cylinder end-cap volume (~5 cm^3, Bimba drawing) plus 0.5 m of 4 mm bore tubing (~6.3 cm^3).
     dead_volume_p_m3: float = 1.1e-5
     dead_volume_n_m3: float = 1.2e-5
+    # Polytropic exponent n of the chamber air in the pressure dynamics, eq. (10)-(11) with n
+    # for gamma: 1.4 (adiabatic, the paper's) for fast strokes, towards 1.0 (isothermal) when
+    # the walls exchange heat within a stroke (slow motion, small chambers, long holds).
+    polytropic_index: float = GAMMA_AIR
 
     @property
     def area_p_m2(self) -> float:
@@ -52,6 +56,15 @@ class Load:
     coulomb_friction_N: float = 8.0
     # Velocity over which Coulomb friction changes sign (a smooth tanh, for the integrator).
     coulomb_smoothing_m_per_s: float = 0.005
+    # Stribeck friction: breakaway force above Coulomb, decaying as exp(-(v / v_s)^2) with
+    # the speed (0: off, the plain Coulomb + viscous law).
+    stribeck_friction_N: float = 0.0
+    stribeck_velocity_m_per_s: float = 0.01
+    # External load on the rod, positive in the extending direction, at x = 0 (retracted):
+    # a payload's weight on a vertical axis is -m g (m g sin(angle) inclined). Plus a part
+    # linear in the position (a spring pulling back: a negative slope).
+    load_force_N: float = 0.0
+    load_force_slope_N_per_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -64,7 +77,8 @@ class Valve:
     max_orifice_area_m2: float = 1.7e-6
     # Underlap leakage of each metering edge at the null (MPYE datasheet: leakage ~ 1 % of nominal flow).
     null_leak_area_m2: float = 1.7e-8
-    # Eq. (3) for air: (2/(gamma+1))^(gamma/(gamma-1)) = 0.528. Another value switches to ISO 6358.
+    # Eq. (3) for air: (2/(gamma+1))^(gamma/(gamma-1)) = 0.528. Another value switches to ISO 6358
+    # (real valves: b ~ 0.2-0.45); the rig file may also give the sonic conductance C (valve section).
     critical_pressure_ratio: float = 0.5283
     # MPYE step response ~ 100 Hz bandwidth => first-order spool lag of ~3 ms.
     spool_time_constant_s: float = 0.003
