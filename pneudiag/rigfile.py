@@ -40,6 +40,8 @@ _ALT_UNITS: dict[str, tuple[str, float]] = {
     "l": ("m3", 1e-3),
     "um": ("m", 1e-6),
     "kN": ("N", 1e3),
+    "mm_per_s": ("m_per_s", 1e-3),
+    "N_per_mm": ("N_per_m", 1e3),
 }
 _UNITLESS = {"through_rod", "critical_pressure_ratio", "polytropic_index"}
 # Optional in [valve]: K of eq. (15) from a datasheet; sets max_orifice_area_m2 (see with_valve_gain).
@@ -122,7 +124,7 @@ def _resolve_key(section: str, key: str, fields: dict, path: str) -> tuple[str, 
 
 
 def rig_from_dict(data: dict, path: str = "<rig>") -> Rig:
-    top_known = {"name", "description", "calibration", *SECTIONS}
+    top_known = {"name", "description", "calibration", "fit", *SECTIONS}
     for key in data:
         if key not in top_known:
             raise RigError(path, key, f"unknown key; a rig file has: {', '.join(sorted(top_known))}")
@@ -163,8 +165,11 @@ def rig_from_dict(data: dict, path: str = "<rig>") -> Rig:
     calibration = data.get("calibration", {})
     if not isinstance(calibration, dict):
         raise RigError(path, "calibration", "must be a table ([calibration])")
+    fit = data.get("fit", {})
+    if not isinstance(fit, dict):
+        raise RigError(path, "fit", "must be a table ([fit])")
     rig = Rig(name=data.get("name", Path(path).stem), description=data.get("description", ""),
-              calibration=calibration, **sections)
+              calibration=calibration, fit=fit, **sections)
     if valve_gain is not None:
         rig = with_valve_gain(rig, float(valve_gain))
     _check_rig(rig, path)
@@ -221,6 +226,8 @@ def rig_to_dict(rig: Rig) -> dict:
         out[section] = dataclasses.asdict(getattr(rig, section))
     if rig.calibration:
         out["calibration"] = rig.calibration
+    if rig.fit:
+        out["fit"] = rig.fit
     return out
 
 
@@ -233,7 +240,24 @@ def dump_rig(rig: Rig) -> str:
         f"m^3/(s Pa) = {sonic_conductance(rig.valve.max_orifice_area_m2) * 1e8:.4g} l/(s bar), "
         f"b = {rig.valve.critical_pressure_ratio:.3g} ([valve] {CONDUCTANCE_KEY} sets the area from C).\n"
     )
-    return header + tomli_w.dumps(rig_to_dict(rig))
+    return header + fit_comments(rig.fit) + tomli_w.dumps(rig_to_dict(rig))
+
+
+def fit_comments(fit: dict) -> str:
+    """Comment lines that say, per model equation, how much of the healthy logs the fitted
+    model explains and where it fits worst (from the [fit] table `pneudiag fit` writes)."""
+    lines = []
+    for name, eq in (fit.get("equations") or {}).items():
+        if not isinstance(eq, dict) or "R2" not in eq:
+            continue
+        lines.append(f"# fit: {eq.get('equation', name)} explains {eq.get('VAF_percent', float('nan')):.1f} % of "
+                     f"its variance (R^2 {eq['R2']:.4f}, rms {eq.get('rms', float('nan')):.3g} {eq.get('unit', '')}, "
+                     f"{eq.get('samples', 0)} samples)")
+        for w in eq.get("worst_regions", [])[:3]:
+            lo, hi = w.get("range", [float("nan")] * 2)
+            lines.append(f"#   worst where {w.get('feature')} in {lo:.3g}..{hi:.3g} {w.get('unit', '')}: rms "
+                         f"{w.get('rms', float('nan')):.3g} ({w.get('rms_ratio', float('nan')):.2f} x overall)")
+    return "".join(line + "\n" for line in lines)
 
 
 def save_rig(rig: Rig, path: str | Path) -> None:

@@ -171,6 +171,99 @@ def test_the_fitted_rig_round_trips_through_its_file(result, tmp_path):
         assert rig_value(loaded, key) == rig_value(result.rig, key)
 
 
+# --- a real rig's physics: a load, an ISO 6358 valve, polytropic air, Stribeck friction -------
+
+# A vertical leg carrying 2.5 kg (load -24.5 N, retracting), a valve with b = 0.3, chamber air at
+# n = 1.2 and a 5 N Stribeck breakaway decaying over 30 mm/s, on top of TRUTH's parameters.
+REAL = TRUTH.with_(
+    name="real",
+    load=dataclasses.replace(TRUTH.load, load_force_N=-24.5, stribeck_friction_N=5.0, stribeck_velocity_m_per_s=0.03),
+    valve=dataclasses.replace(TRUTH.valve, critical_pressure_ratio=0.3),
+    cylinder=dataclasses.replace(TRUTH.cylinder, polytropic_index=1.2),
+)
+# Worst error over six noise seeds of the same experiment (/tmp script in the branch's report),
+# and the tolerance here (about twice that): absolute for b and n, else relative.
+#   b 0.0017 / 0.005; n 0.0059 / 0.015; load 0.07 % / 1 %; mass 0.52 % / 3 %; viscous, Coulomb
+#   0.25 %, 0.38 % / 3 %; Stribeck F_s 4.5 % / 10 %, v_s 2.8 % / 6 %; dead volumes 2.9 %, 1.8 % / 6 %, 4 %;
+#   valve area 0.09 % / 2 %; underlap leak 13.6 % / 25 %.
+REAL_TOLERANCE = {
+    "valve.critical_pressure_ratio": 0.005, "cylinder.polytropic_index": 0.015, "load.load_force_N": 0.01,
+    "load.moving_mass_kg": 0.03, "load.viscous_friction_N_s_per_m": 0.03, "load.coulomb_friction_N": 0.03,
+    "load.stribeck_friction_N": 0.10, "load.stribeck_velocity_m_per_s": 0.06, "cylinder.dead_volume_p_m3": 0.06,
+    "cylinder.dead_volume_n_m3": 0.04, "valve.max_orifice_area_m2": 0.02, "valve.null_leak_area_m2": 0.25,
+    "valve.null_V": 0.01,
+}
+_ABSOLUTE = ("valve.critical_pressure_ratio", "cylinder.polytropic_index", "valve.null_V")
+
+
+@pytest.fixture(scope="module")
+def real_result():
+    logs = [(f"{p}.csv", simulate(REAL, SimConfig(profile=p, duration_s=30.0, seed=s))[0].actuator())
+            for p, s in (("track", 1), ("chirp", 101))]
+    return identify(logs, Rig())
+
+
+@pytest.mark.parametrize("key", sorted(REAL_TOLERANCE))
+def test_fit_recovers_a_real_rigs_load_valve_and_air(real_result, key):
+    p = real_result.parameter(key)
+    assert p.identified, f"{key} refused: {p.reason}"
+    truth = rig_value(REAL, key)
+    err = p.value - truth if key in _ABSOLUTE else (p.value - truth) / truth
+    assert abs(err) <= REAL_TOLERANCE[key], f"{key}: fitted {p.value:.4g}, truth {truth:.4g}"
+    assert p.stderr is not None and p.stderr > 0
+    assert rig_value(real_result.rig, key) == p.value
+
+
+def test_a_rig_without_load_or_stribeck_keeps_them_at_zero_and_says_why(result):
+    # TRUTH has neither: the estimates are noise, refused with the reason, and the rig keeps 0.
+    for key, words in (("load.load_force_N", "not distinguishable from zero"),
+                       ("load.load_force_slope_N_per_m", "not distinguishable from zero"),
+                       ("load.stribeck_friction_N", "faster than")):
+        p = result.parameter(key)
+        assert not p.identified and words in p.reason, (key, p.reason)
+        assert rig_value(result.rig, key) == 0.0
+    assert any(n.startswith("Stribeck friction not identified") for n in result.notes)
+    # The adiabatic truth is found at the adiabatic limit; eq. (2)'s valve as ISO 6358's b ~ 0.53.
+    n = result.parameter("cylinder.polytropic_index")
+    assert n.identified and abs(n.value - 1.4) <= 0.015
+    b = result.parameter("valve.critical_pressure_ratio")
+    assert b.identified and abs(b.value - 0.528) < 0.01
+
+
+def test_fit_says_per_equation_how_much_it_explains_and_where_it_is_worst(real_result, tmp_path):
+    q = real_result.quality
+    for eq in ("force_balance", "mass_balance_p", "mass_balance_n"):
+        assert 0.9 < q[f"{eq}_R2"] <= 1.0 and q[f"{eq}_VAF_percent"] == pytest.approx(100 * q[f"{eq}_R2"])
+        regions = q[f"{eq}_worst_regions"]
+        assert regions and regions == sorted(regions, key=lambda w: -w["rms_ratio"])
+        assert all(w["rms_ratio"] >= 1.0 and w["samples"] > 0 and w["range"][0] < w["range"][1] for w in regions)
+    assert {w["feature"] for w in q["mass_balance_p_worst_regions"]} == {"spool opening", "pressure ratio P/P_s",
+                                                                        "position", "velocity"}
+    assert {w["feature"] for w in q["force_balance_worst_regions"]} == {"velocity", "position", "acceleration"}
+    # The rig file carries it: a [fit] table and comment lines, and the file reads back.
+    path = tmp_path / "real.toml"
+    save_rig(real_result.rig, path)
+    text = path.read_text(encoding="utf-8")
+    assert "# fit: the force balance (eq. 12) explains" in text and "#   worst where" in text
+    loaded = load_rig(path)
+    assert loaded.fit == real_result.rig.fit
+    assert loaded.fit["equations"]["mass_balance_n"]["R2"] == pytest.approx(q["mass_balance_n_R2"])
+
+
+def test_a_badly_modelled_equation_gets_a_note_naming_its_worst_region():
+    # Fit the real rig's logs with b held at eq. (2)'s 0.528 and n at 1.4: the chamber equations
+    # now miss the choked/subsonic split and the polytropic air, and fit say so.
+    logs = [("track.csv", simulate(REAL, SimConfig(profile="track", duration_s=20.0, seed=3))[0].actuator())]
+    keep = {"valve.critical_pressure_ratio", "cylinder.polytropic_index"}
+    good = identify(logs, Rig(), only={k for k in IDENTIFIABLE if k.startswith(("valve.", "cylinder."))})
+    held = identify(logs, Rig(), only={k for k in IDENTIFIABLE if k.startswith(("valve.", "cylinder.")) and k not in keep})
+    assert held.quality["mass_balance_p_R2"] < good.quality["mass_balance_p_R2"] - 0.01
+    assert held.quality["mass_balance_p_rms_Pa_per_s"] > 1.1 * good.quality["mass_balance_p_rms_Pa_per_s"]
+    worst = [n for n in held.notes if n.startswith("chamber p's mass balance (eq. 10) fits worst where position is")]
+    assert len(worst) == 1 and "x its overall rms" in worst[0]
+    assert not any("fits worst" in n for n in good.notes)
+
+
 # --- the command line -----------------------------------------------------------------------
 
 

@@ -69,6 +69,8 @@ UNIT_CASES = [
     ("acceleration", "g", 2.0, 2 * 9.80665),
     ("velocity", "m/s", 0.2, 0.2),
     ("velocity", "mm/s", 200.0, 0.2),
+    ("rod_force", "N", 150.0, 150.0),  # a load cell on the rod (friction tests)
+    ("rod_force", "kN", 0.15, 150.0),
 ]
 
 
@@ -647,3 +649,18 @@ def test_all_zillen_files_load(realdata):
 def test_zillen_without_options_says_what_to_do(realdata):
     message = error(realdata / "pressure_decay_zillen" / "Aluminium.csv")
     assert "header=False" in message and "--map" in message
+
+
+def test_friction_test_file_tab_separated_headerless_irregular(realdata):
+    # realdata/friction_zillen: tabs, CRLF, no header, ~100 Hz with jitter and gaps; a load-cell column.
+    opts = ReadOptions(delimiter="\t", header=False, sample_tolerance=0.6,
+                       channel_map=parse_map(["time=col0:ms", "position=col4:mm", "pressure_p=col5:barg",
+                                              "rod_force=col6:N"]))
+    log = read_log(realdata / "friction_zillen" / "O-ring_1bar.csv", opts)
+    act = log.actuator()
+    assert act.n_samples == 7139
+    assert act["rod_force"][:3] == pytest.approx([49.749, 49.749, 49.703], abs=1e-9)  # N, as in the file
+    assert 40.0 < np.nanmedian(act["rod_force"]) < 60.0  # ~1 bar on 4.9 cm^2 plus friction
+    with pytest.raises(LogError, match="irregular sampling"):
+        read_log(realdata / "friction_zillen" / "O-ring_1bar.csv", ReadOptions(
+            delimiter="\t", header=False, channel_map=opts.channel_map))

@@ -17,7 +17,8 @@ from .common import (DELIMITER_OPTION, MAP_OPTION, NO_HEADER_OPTION, THOUSANDS_O
                      console, err_console, read_options, rig_from_option)
 
 # Display units for the table: SI unit -> (shown unit, factor from SI).
-_SHOWN = {"m^2": ("mm^2", 1e6), "m^3": ("cm^3", 1e6), "m": ("um", 1e6), "Pa": ("kPa", 1e-3), "kg/s/V": ("g/s/V", 1e3)}
+_SHOWN = {"m^2": ("mm^2", 1e6), "m^3": ("cm^3", 1e6), "m": ("um", 1e6), "Pa": ("kPa", 1e-3), "kg/s/V": ("g/s/V", 1e3),
+          "m/s": ("mm/s", 1e3), "m^3/(s Pa)": ("l/(s bar)", 1e8)}
 
 
 def _parse_only(only: Optional[str]) -> Optional[set[str]]:
@@ -66,6 +67,8 @@ def _method(key: str) -> str:
         return "measured"
     if key.endswith("gain_kg_per_s_per_V"):
         return "from the area, eq. 15"
+    if key.endswith("sonic_conductance_m3_per_s_Pa"):
+        return "from the area, ISO 6358"
     return "mass balances, eq. 10-11"
 
 
@@ -99,8 +102,30 @@ def _render_text(result, output: Path) -> None:
         if f"mass_balance_{c}_R2" in q:
             console.print(f"fit quality: chamber {c} (eq. {eq}) R² {q[f'mass_balance_{c}_R2']:.4f} of dP/dt, rms "
                           f"{q[f'mass_balance_{c}_rms_Pa_per_s'] / 1e3:.3g} kPa/s", markup=False, highlight=False)
+    _render_regions(q)
     for note in result.notes:
         console.print(f"note: {note}", markup=False, highlight=False)
+
+
+def _render_regions(q: dict) -> None:
+    """Per equation, the operating regions (quantile bins of speed, position, spool opening,
+    pressure ratio, ...) where the residual is largest."""
+    rows = []
+    for eq, label, scale, unit in (("force_balance", "force balance", 1.0, "N"), ("mass_balance_p", "chamber p", 1e-3, "kPa/s"),
+                                   ("mass_balance_n", "chamber n", 1e-3, "kPa/s")):
+        for w in (q.get(f"{eq}_worst_regions") or [])[:3]:
+            rows.append((label, w, scale, unit))
+    if not rows:
+        return
+    table = Table(title="where the model fits worst (quantile bins, worst first per equation)", title_justify="left")
+    for col, just in (("equation", "left"), ("where", "left"), ("samples", "right"), ("rms", "right"),
+                      ("x overall", "right"), ("R² there", "right")):
+        table.add_column(col, justify=just, no_wrap=True)
+    for label, w, scale, unit in rows:
+        lo, hi = w["range"]
+        table.add_row(label, f"{w['feature']} {lo:.3g}..{hi:.3g} {w['unit']}", str(w["samples"]),
+                      f"{w['rms'] * scale:.3g} {unit}", f"{w['rms_ratio']:.2f}", f"{w['R2']:.3f}")
+    console.print(table)
 
 
 def _render_json(result, output: Path, skipped: list[tuple[str, str]]) -> None:
@@ -129,8 +154,11 @@ def _finite_or_null(obj):
     "fit",
     help=(
         "Identify the rig's parameters (and detection thresholds) from healthy logs; write a rig file.\n\n"
-        "Identified: the valve's gain (K of eq. 15), null and underlap leak, viscous and Coulomb friction, the moving mass, both "
-        "chambers' dead volumes and the sensors' noise levels (and the supply pressure if logged). "
+        "Identified: the valve's gain (K of eq. 15), null, underlap leak and ISO 6358 critical ratio b, the chambers' "
+        "polytropic index and dead volumes, viscous, Coulomb and Stribeck friction, the moving mass, a constant load "
+        "(and its position slope), the sensors' noise levels (and the supply pressure if logged). "
+        "Per equation (force balance, both chambers' mass balances) it says how much of the data the model explains "
+        "(R², VAF) and where it fits worst. "
         "A parameter the logs do not excite is refused and kept from the start rig, with the reason. "
         "Then detection thresholds are calibrated on the same logs, for one false alarm per --false-alarm-hours of "
         "operation.\n\n"

@@ -174,3 +174,109 @@ def worst_regions(y: np.ndarray, e: np.ndarray, features: dict[str, tuple[np.nda
         if worst is not None:
             out.append(worst)
     return sorted(out, key=lambda d: -d["rms_ratio"])
+
+
+# --- friction measured on a rig: rod force less the pressure force ----------------------------
+
+
+@dataclass
+class MeasuredFriction:
+    """Friction force and velocity of a friction test, at the samples whose window is whole."""
+
+    t: np.ndarray  # s
+    velocity: np.ndarray  # m/s, local linear fit of the position over the window
+    friction: np.ndarray  # N, rod force - gauge pressure x area, averaged over the same window
+    pressure: np.ndarray  # Pa absolute, averaged over the same window
+    window_s: float
+
+
+def local_fit(t: np.ndarray, y: np.ndarray, half_window_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and slope of y over [t - h, t + h] by least squares on the samples' own times
+    (irregular sampling as it is: no resampling), and the number of samples in each window.
+
+    With S_k the window sums of 1, t, t^2, y, t y (from cumulative sums, t centred for rounding):
+    slope = (S1 Sty - St Sy) / (S1 Stt - St^2), mean = Sy / S1."""
+    tc = t - t[0]
+    lo = np.searchsorted(tc, tc - half_window_s, side="left")
+    hi = np.searchsorted(tc, tc + half_window_s, side="right")
+
+    def wsum(z):
+        c = np.concatenate([[0.0], np.cumsum(z)])
+        return c[hi] - c[lo]
+
+    # centre times on each window's own sample to keep the sums well conditioned
+    s1 = (hi - lo).astype(float)
+    st, stt = wsum(tc), wsum(tc * tc)
+    sy, sty = wsum(y), wsum(tc * y)
+    den = s1 * stt - st * st
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slope = np.where(den > 0, (s1 * sty - st * sy) / den, np.nan)
+        mean = np.where(s1 > 0, sy / s1, np.nan)
+    return mean, slope, hi - lo
+
+
+def measured_friction(t: np.ndarray, position: np.ndarray, pressure_abs: np.ndarray, rod_force: np.ndarray,
+                      bore_m: float, p_atm: float = 101_325.0, half_window_s: float = 0.04,
+                      max_gap_s: float = 0.05) -> MeasuredFriction:
+    """Friction of a single-chamber cylinder whose rod is driven externally (a friction test):
+    F_f = F_rod - (P - P_atm) A, A = pi/4 bore^2 (the force balance, eq. 12, at negligible
+    acceleration), and the velocity as the slope of a local linear fit of the position over
+    +-half_window_s on the samples' own times; the force and pressure are averaged over the
+    same window, so both sides of the friction law see the same filter. Windows that span a
+    recording gap longer than max_gap_s or hold fewer than 5 samples are dropped."""
+    area = math.pi / 4.0 * bore_m**2
+    force = rod_force - (pressure_abs - p_atm) * area
+    f_mean, _, count = local_fit(t, force, half_window_s)
+    _, v, _ = local_fit(t, position, half_window_s)
+    p_mean, _, _ = local_fit(t, pressure_abs, half_window_s)
+    gap = np.concatenate([[False], np.diff(t) > max_gap_s])
+    near_gap = local_fit(t, gap.astype(float), half_window_s)[0] > 0
+    ok = (count >= 5) & ~near_gap & np.isfinite(v) & np.isfinite(f_mean)
+    edge = (t - t[0] < half_window_s) | (t[-1] - t < half_window_s)
+    ok &= ~edge
+    return MeasuredFriction(t[ok], v[ok], f_mean[ok], p_mean[ok], half_window_s)
+
+
+@dataclass
+class FrictionLawFit:
+    """A friction law fitted to measured friction (`fit_friction_law`)."""
+
+    terms: dict[str, float]  # coefficient per term (SI: N, N s/m, N/Pa, m/s)
+    stderr: dict[str, float]
+    rms_N: float
+    r2: float
+    samples: int
+
+
+def fit_friction_law(parts: list[MeasuredFriction], v_eps: float, *, pressure: bool = False, stribeck: bool = False,
+                     block: int = 20) -> FrictionLawFit:
+    """Fit F_f = offset_i + b v + (F_c + k_p (P - P_atm) + F_s exp(-(v/v_s)^2)) tanh(v / v_eps)
+    to friction measurements (one offset per measurement: a load cell's zero and the effective
+    piston area's error, p dA, differ between runs), by `fit_regression`, the force balance's
+    solver. ``pressure`` adds the Coulomb level's growth with gauge pressure k_p (N/Pa),
+    ``stribeck`` the breakaway F_s and its velocity v_s."""
+    v = np.concatenate([m.velocity for m in parts])
+    y = np.concatenate([m.friction for m in parts])
+    gauge = np.concatenate([m.pressure for m in parts]) - 101_325.0
+    n = len(y)
+    sw = np.tanh(v / v_eps)
+    offsets = np.zeros((n, len(parts)))
+    row = 0
+    for j, m in enumerate(parts):
+        offsets[row:row + len(m.velocity), j] = 1.0
+        row += len(m.velocity)
+    cols = [offsets, v[:, None], sw[:, None]]
+    names = [f"offset_{j}_N" for j in range(len(parts))] + ["viscous_N_s_per_m", "coulomb_N"]
+    if pressure:
+        cols.append((gauge * sw)[:, None])
+        names.append("coulomb_per_Pa_N_per_Pa")
+    X = np.hstack(cols)
+    blocks = block_ids([len(m.velocity) for m in parts], block)
+    fit = fit_regression(y, X, np.zeros(X.shape[1]), blocks,
+                         (lambda vs: stribeck_column(v, v_eps, vs)) if stribeck else None)
+    if stribeck:
+        names += ["stribeck_N", "stribeck_velocity_m_per_s"]
+    values = list(fit.theta) + ([fit.v_s] if stribeck else [])
+    se = fit.stderr()
+    return FrictionLawFit(dict(zip(names, map(float, values))), dict(zip(names, map(float, se))),
+                          float(np.sqrt(fit.sse / n)), r2(y, fit.residual), n)

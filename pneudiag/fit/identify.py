@@ -121,7 +121,9 @@ MAX_B_STDERR = 0.05  # the valve's critical ratio b (absolute)
 MAX_POLY_STDERR = 0.05  # the polytropic index (absolute)
 POLY_RANGE = (1.0, GAMMA_AIR)  # isothermal .. adiabatic (the rig file's limits)
 POLY_FIT_RANGE = (0.8, 1.7)  # the fit's bounds: wider, so that a limit is not a bound
-POOR_R2 = 0.5  # an equation that explains less than this gets a note
+POOR_R2 = 0.5
+WORST_REGION_NOTE = 1.35  # a region whose rms residual is 1.35 x the equation's overall gets a note
+# (a good fit's worst quantile bin: 1.05-1.2 x on simulated logs; b and n held wrong: 1.42 x)  # an equation that explains less than this gets a note
 HAC_BLOCK_WINDOWS = 8  # batch-means blocks of 8 filter windows
 
 
@@ -1000,7 +1002,9 @@ def identify(logs: list[tuple[str, ActuatorLog]], start: Rig, *, only: set[str] 
         else:
             params.append(ParameterFit(key, UNITS[key], s0, float(v), None if se is None else float(se), True, why))
         if key == "valve.max_orifice_area_m2":
-            params.append(_gain_row(start, rig, params[-1]))
+            area_row = params[-1]
+            params.append(_gain_row(start, rig, area_row))
+            params.append(_conductance_row(area_row))
     for lg in used_logs:
         lacking = [f"{what}: {why}" for what, why in lg.dull.items()]
         if lacking:
@@ -1014,8 +1018,35 @@ def identify(logs: list[tuple[str, ActuatorLog]], start: Rig, *, only: set[str] 
     notes.append(f"spool lag held at {start.valve.spool_time_constant_s * 1e3:g} ms, Coulomb smoothing at "
                  f"{start.load.coulomb_smoothing_m_per_s * 1e3:g} mm/s, supply at "
                  f"{rig.supply.supply_pressure_Pa / 1e3:.0f} kPa, temperature at {start.supply.temperature_K:g} K")
+    for eq, label, what in _EQUATIONS:
+        regions = quality.get(f"{eq}_worst_regions") or []
+        if regions and regions[0]["rms_ratio"] > WORST_REGION_NOTE:
+            w = regions[0]
+            notes.append(f"{label} fits worst where {w['feature']} is {w['range'][0]:.3g}..{w['range'][1]:.3g} "
+                         f"{w['unit']}: rms {w['rms']:.3g} {what}, {w['rms_ratio']:.1f} x its overall rms")
+    rig = rig.with_(fit=fit_report(quality))
     return FitResult(rig=rig, parameters=params, logs_used=[lg.name for lg in used_logs], notes=notes,
                      quality=quality, rejected=rejected)
+
+
+_EQUATIONS = (("force_balance", "the force balance (eq. 12)", "N"),
+              ("mass_balance_p", "chamber p's mass balance (eq. 10)", "Pa/s"),
+              ("mass_balance_n", "chamber n's mass balance (eq. 11)", "Pa/s"))
+
+
+def fit_report(quality: dict) -> dict:
+    """The rig file's [fit] table: per model equation, the share of the healthy data's variance
+    it explains (R^2 and VAF), its rms residual and the operating regions where it fits worst."""
+    eqs = {}
+    for eq, label, unit in _EQUATIONS:
+        if f"{eq}_R2" not in quality:
+            continue
+        rms_key = f"{eq}_rms_N" if eq == "force_balance" else f"{eq}_rms_Pa_per_s"
+        eqs[eq] = {"equation": label, "R2": quality[f"{eq}_R2"], "VAF_percent": quality[f"{eq}_VAF_percent"],
+                   "rms": quality[rms_key], "unit": unit,
+                   "samples": quality.get(f"{eq}_samples", quality.get("mass_balance_samples", 0)),
+                   "worst_regions": [dict(w) for w in quality.get(f"{eq}_worst_regions", [])]}
+    return {"equations": eqs} if eqs else {}
 
 
 def _gain_row(start: Rig, rig: Rig, area: ParameterFit) -> ParameterFit:
@@ -1026,3 +1057,13 @@ def _gain_row(start: Rig, rig: Rig, area: ParameterFit) -> ParameterFit:
     se = None if area.stderr is None or not area.value else k * area.stderr / area.value
     why = "K of eq. (15) at the null, from valve.max_orifice_area_m2" + ("" if area.identified else " (kept)")
     return ParameterFit(GAIN_KEY, UNITS[GAIN_KEY], k0, k, se, area.identified, why)
+
+
+def _conductance_row(area: ParameterFit) -> ParameterFit:
+    """ISO 6358 sonic conductance C of a fully open edge, from the fitted area (rigfile's conversion)."""
+    from ..rigfile import sonic_conductance
+
+    c0, c = sonic_conductance(area.start), sonic_conductance(area.value)
+    se = None if area.stderr is None else sonic_conductance(area.stderr)
+    why = "ISO 6358 C of a fully open edge, from valve.max_orifice_area_m2" + ("" if area.identified else " (kept)")
+    return ParameterFit(CONDUCTANCE_KEY, UNITS[CONDUCTANCE_KEY], c0, c, se, area.identified, why)

@@ -120,6 +120,8 @@ class Rig:
     sensors: Sensors = field(default_factory=Sensors)
     # Detection calibration written by `pneudiag fit`; opaque to the physics.
     calibration: dict = field(default_factory=dict)
+    # How well the fitted model explains its healthy logs, per equation (`pneudiag fit`); opaque too.
+    fit: dict = field(default_factory=dict)
 
     def with_(self, **sections) -> "Rig":
         """A copy with whole sections or fields replaced: ``rig.with_(load=Load(...))``."""
