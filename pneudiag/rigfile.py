@@ -111,7 +111,8 @@ def _resolve_key(section: str, key: str, fields: dict, path: str) -> tuple[str, 
     """The SI field a key names, and the factor to SI. Raises RigError for unknown or unit-less keys."""
     if key in fields:
         return key, 1.0
-    for suffix, (si, factor) in _ALT_UNITS.items():
+    # Longest suffix first: "N_per_mm" must not be read as "N_per_m" in millimetres ("mm").
+    for suffix, (si, factor) in sorted(_ALT_UNITS.items(), key=lambda kv: -len(kv[0])):
         if key.endswith("_" + suffix):
             candidate = key[: -len(suffix)] + si
             if candidate in fields:

@@ -226,3 +226,89 @@ def test_the_run_equals_step_block_has_cut_samples(model, gappy):
     dz = np.diff(gen.run_full(gappy.block)[4], axis=0)
     n = np.array([substeps(d[0], d[1], d[3], d[4]) for d in dz])
     assert (n > 1).sum() >= 20
+
+
+# -- a real rig's physics: the load, Stribeck friction, polytropic air, ISO 6358 valve -------------
+@pytest.fixture(scope="module")
+def real_rig():
+    from pneudiag.model.params import Cylinder, Load, Rig, Valve
+
+    base = Rig()
+    return base.with_(
+        cylinder=Cylinder(polytropic_index=1.2),
+        load=Load(load_force_N=-24.5, load_force_slope_N_per_m=-50.0, stribeck_friction_N=5.0,
+                  stribeck_velocity_m_per_s=0.03),
+        valve=Valve(critical_pressure_ratio=0.3),
+    )
+
+
+@pytest.fixture(scope="module")
+def real_model(real_rig):
+    from pneudiag.model.actuator import ActuatorModel
+
+    return ActuatorModel(real_rig)
+
+
+@pytest.fixture(scope="module")
+def real_gappy(real_model, real_rig):
+    prep = _prepared(real_model, real_rig, 3.0, seed=5)
+    b = prep.block
+    Y = b.Y.copy()
+    Y[700:706, 1] = np.nan
+    prep.block = Block(b.t, b.u_open, Y, b.mask)
+    return prep
+
+
+@pytest.mark.parametrize("name", GENERATORS)
+def test_run_equals_step_on_a_real_rig(name, real_model, real_gappy):
+    # The compiled batch path and the filterpy / ring-buffer step path agree with the load,
+    # Stribeck friction and polytropic air in every kernel they share.
+    gen = _make(name, real_model, real_gappy)
+    b = real_gappy.block
+    batch = gen.run(b)
+    gen.reset(b)
+    online = np.array([gen.step(b.u_open[k], b.Y[k], bool(b.mask[k])) for k in range(len(b.t))])
+    assert np.array_equal(np.isnan(batch), np.isnan(online))
+    ok = np.isfinite(batch)
+    assert ok.any(axis=0).all()
+    np.testing.assert_allclose(online[ok], batch[ok], rtol=1e-8, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", GENERATORS)
+def test_a_real_rigs_healthy_residuals_are_unit_scale_only_with_its_physics(name, model, real_model, real_gappy):
+    # The rig's own model keeps the healthy residuals small; the seed rig's model (no load,
+    # adiabatic, eq. 2 valve, no Stribeck) on the same log does not.
+    b = real_gappy.block
+    ok = _outside_gaps(b, 25)
+    ok[:500] = False  # the filters' start-up
+    own = np.abs(_make(name, real_model, real_gappy).run(b))[ok]
+    seed = np.abs(_make(name, model, real_gappy).run(b))[ok]
+    assert np.nanmean(own) < 3.0
+    assert np.nanmean(seed) > 1.5 * np.nanmean(own), (np.nanmean(seed), np.nanmean(own))
+
+
+def test_reversal_variance_follows_the_stribeck_hump(real_model):
+    from pneudiag.engine.lpv import reversal_variance
+    from pneudiag.model.actuator import HEALTHY, P_COUL, P_MASS, P_STRIBECK, P_VEPS
+
+    P, F, dt = real_model.params, HEALTHY.vector(), 1e-3
+    ve = P[P_VEPS]
+    def expected(v0, v1):  # the friction's departure from its tangent at v0, from ActuatorModel.friction
+        phi = lambda v: float(real_model.friction(v)) - real_model.viscous * v  # noqa: E731
+        h = 1e-7
+        r = abs(phi(v1) - phi(v0) - (phi(v0 + h) - phi(v0 - h)) / (2 * h) * (v1 - v0))
+        return (r * dt / P[P_MASS]) ** 2 / 3.0
+
+    # Across the knee the jump is the breakaway level F_c + F_s, not F_c alone.
+    bound = (2.0 * (P[P_COUL] + P[P_STRIBECK]) * dt / P[P_MASS]) ** 2 / 3.0
+    across = reversal_variance(3 * ve, -3 * ve, P, F, dt)
+    coulomb_only = (2.0 * P[P_COUL] * dt / P[P_MASS]) ** 2 / 3.0
+    assert across == pytest.approx(expected(3 * ve, -3 * ve), rel=1e-6)
+    assert coulomb_only < 0.6 * bound < across
+    # Anywhere, the variance is the law's departure from its tangent (the Stribeck slope included).
+    vs = real_model.v_stribeck
+    assert reversal_variance(0.5 * vs, 1.5 * vs, P, F, dt) == pytest.approx(expected(0.5 * vs, 1.5 * vs), rel=1e-6)
+    for v0, v1 in ((-2 * ve, 0.5 * ve), (2 * vs, 3 * vs), (-vs, -0.2 * vs)):
+        assert reversal_variance(v0, v1, P, F, dt) == pytest.approx(expected(v0, v1), rel=1e-5)
+    # Far beyond it the law is a line again.
+    assert reversal_variance(20 * vs, 21 * vs, P, F, dt) < 1e-9 * bound

@@ -123,6 +123,15 @@ def test_name_defaults_to_the_file_stem(tmp_path):
     ("name = 5\n", "name", "must be a string"),
     ("calibration = 3\n", "calibration", "must be a table"),
     (f"[valve]\n{GAIN_KEY} = -1e-4\n", f"valve.{GAIN_KEY}", "must be > 0"),
+    ("[cylinder]\npolytropic_index = 1.6\n", "cylinder.polytropic_index", "between 1.0 (isothermal) and 1.4"),
+    ("[cylinder]\npolytropic_index = 0.9\n", "cylinder.polytropic_index", "between 1.0 (isothermal) and 1.4"),
+    ("[load]\nload_force = -20\n", "load.load_force", "missing unit"),
+    ("[load]\nstribeck_friction_N = -1\n", "load.stribeck_friction_N", "must be >= 0"),
+    ("[load]\nstribeck_velocity_m_per_s = 0\n", "load.stribeck_velocity_m_per_s", "must be > 0"),
+    ("[valve]\nsonic_conductance_m3_per_s_Pa = -1e-9\n", "valve.sonic_conductance_m3_per_s_Pa", "must be > 0"),
+    ("[valve]\nsonic_conductance_m3_per_s_Pa = 5e-9\nmax_orifice_area_m2 = 2e-6\n",
+     "valve.sonic_conductance_m3_per_s_Pa", "not both"),
+    ("fit = 1\n", "fit", "must be a table"),
 ])
 def test_errors_name_the_key_and_the_file(tmp_path, text, key, words):
     path = write(tmp_path, text)
@@ -182,3 +191,36 @@ def test_rig_to_dict_is_si_and_complete():
     assert d["cylinder"]["through_rod"] is False
     assert "calibration" not in d  # empty calibration is left out
     assert rig_from_dict(d) == dataclasses.replace(Rig(), name="seed")
+
+
+def test_real_rig_keys_with_units_and_the_sonic_conductance(tmp_path):
+    from pneudiag.rigfile import area_from_sonic_conductance, sonic_conductance
+
+    path = write(tmp_path, "[cylinder]\npolytropic_index = 1.2\n[load]\nload_force_kN = -0.0245\n"
+                           "load_force_slope_N_per_mm = -0.06\nstribeck_friction_N = 4\n"
+                           "stribeck_velocity_mm_per_s = 20\n[valve]\ncritical_pressure_ratio = 0.3\n"
+                           "sonic_conductance_m3_per_s_Pa = 5e-9\n")
+    rig = load_rig(path)
+    assert rig.cylinder.polytropic_index == 1.2
+    assert rig.load.load_force_N == pytest.approx(-24.5) and rig.load.load_force_slope_N_per_m == pytest.approx(-60.0)
+    assert rig.load.stribeck_friction_N == 4.0 and rig.load.stribeck_velocity_m_per_s == pytest.approx(0.02)
+    # ISO 6358: choked flow C rho_0 P_u sqrt(T_0/T) = eq. (1)'s A P_u lambda2 / sqrt(R T).
+    area = rig.valve.max_orifice_area_m2
+    assert area == pytest.approx(area_from_sonic_conductance(5e-9)) and sonic_conductance(area) == pytest.approx(5e-9)
+    from pneudiag.model.valve import LAMBDA2, orifice_flow
+    T = 300.0
+    choked = float(orifice_flow(area, 6e5, 1e5, T, 0.3))
+    assert choked == pytest.approx(5e-9 * 1.185 * 6e5 * (293.15 / T) ** 0.5, rel=1e-9)
+    assert LAMBDA2 > 0
+    # Written back in SI, with the conductance it implies in the header, and read back equal.
+    out = tmp_path / "back.toml"
+    save_rig(rig, out)
+    assert "0.5 l/(s bar)" in out.read_text(encoding="utf-8")
+    assert rig_to_dict(load_rig(out)) == rig_to_dict(rig)
+
+
+def test_new_keys_default_to_the_old_model():
+    rig = Rig()
+    assert rig.cylinder.polytropic_index == 1.4
+    assert rig.load.load_force_N == 0.0 and rig.load.load_force_slope_N_per_m == 0.0
+    assert rig.load.stribeck_friction_N == 0.0

@@ -7,6 +7,7 @@ bit for bit, and after it every difference is the fault's doing.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -31,7 +32,15 @@ SEED_RIG = Rig()
 QUIET_RIG = Rig().with_(sensors=Sensors(position_noise_m=0.0, position_resolution_m=0.0, pressure_noise_Pa=0.0,
                                         pressure_resolution_Pa=0.0, acceleration_noise_m_per_s2=0.0,
                                         acceleration_resolution_m_per_s2=0.0))
-RIGS = {"seed": SEED_RIG, "quiet": QUIET_RIG}
+# A vertical leg: 2.5 kg payload (-24.5 N), a return spring, Stribeck friction, polytropic air, an
+# ISO 6358 valve with b = 0.3; noiseless sensors, so force balances can be checked to rounding.
+VERTICAL_RIG = QUIET_RIG.with_(
+    cylinder=dataclasses.replace(QUIET_RIG.cylinder, polytropic_index=1.2),
+    load=dataclasses.replace(QUIET_RIG.load, load_force_N=-24.5, load_force_slope_N_per_m=-60.0,
+                             stribeck_friction_N=4.0, stribeck_velocity_m_per_s=0.02),
+    valve=dataclasses.replace(QUIET_RIG.valve, critical_pressure_ratio=0.3),
+)
+RIGS = {"seed": SEED_RIG, "quiet": QUIET_RIG, "vertical": VERTICAL_RIG}
 S = SEED_RIG.sensors
 RESOLUTION = {"position": S.position_resolution_m, "pressure_p": S.pressure_resolution_Pa,
               "pressure_n": S.pressure_resolution_Pa, "acceleration": S.acceleration_resolution_m_per_s2,
@@ -193,6 +202,51 @@ def test_log_starts_settled_at_the_start_position():
     assert h["position"][0] == pytest.approx(0.5 * stroke, abs=1e-4)
     assert abs(h["acceleration"][0]) < 0.05  # from rest, in force balance
     assert np.all(np.diff(t) > 0) and t[0] == 0.0 and t[-1] == pytest.approx(DURATION)
+
+
+def test_a_vertical_leg_holds_its_payload_with_the_pressure_difference():
+    # Settled at rest in closed loop, the pneumatic force carries the load (eq. 12 at rest): the
+    # force balance with F_L + k_L x closes to within the Coulomb (+ breakaway) band, and the
+    # load's sign shows: chamber p, which lifts, holds a higher pressure than without a load.
+    t, h, _ = run("track", rig="vertical")
+    model = ActuatorModel(VERTICAL_RIG)
+    pneumatic = model.piston_force(h["pressure_p"][0], h["pressure_n"][0])
+    load = float(model.external_force(h["position"][0]))
+    assert load == pytest.approx(-24.5 - 60.0 * h["position"][0])
+    band = model.coulomb + model.stribeck
+    assert abs(pneumatic + load) <= band + 1e-6, (pneumatic, load)
+    # Starting from rest in the smoothed-Coulomb band leaves a residual ~0.1 N out of the 24.5 N load.
+    assert abs(h["acceleration"][0]) * model.mass < 0.01 * 24.5
+    _, flat, _ = run("track", rig="quiet")
+    assert h["pressure_p"][0] - h["pressure_n"][0] * model.area_n / model.area_p > \
+        flat["pressure_p"][0] - flat["pressure_n"][0] * model.area_n / model.area_p + 0.5 * 24.5 / model.area_p
+
+
+def test_polytropic_index_and_critical_ratio_reach_the_simulated_pressures():
+    # The same open-loop square wave (valve stepped to +0.6 V from rest) on rigs that differ only
+    # in n, and only in b. Before the piston moves, chamber p's pressure rate is eq. (10)'s flow
+    # term, n R T m_dot / V: proportional to n, and to the flow function f(P_p / P_s) of eq. (1)-(2)
+    # (eq. 2's isentropic nozzle at b = 0.528, ISO 6358's ellipse at b = 0.3).
+    from pneudiag.model.valve import flow_function
+
+    iso = QUIET_RIG.with_(cylinder=dataclasses.replace(QUIET_RIG.cylinder, polytropic_index=1.0))
+    choke = QUIET_RIG.with_(valve=dataclasses.replace(QUIET_RIG.valve, critical_pressure_ratio=0.3))
+    cfg = SimConfig(profile="square", duration_s=0.2, rate_hz=RATE, channels=CH)
+    logs = [simulate(r, cfg)[0].actuator() for r in (QUIET_RIG, iso, choke)]
+    base, alt_n, alt_b = (a["pressure_p"] for a in logs)
+    rise = lambda p: p[1] - p[0]  # noqa: E731  (one 2 ms sample: the piston has not moved yet)
+    assert rise(base) > 100.0
+    assert rise(alt_n) / rise(base) == pytest.approx(1.0 / 1.4, rel=0.01)  # 0.716
+    # The net mass flow into p at the first sample's pressures, the spool at its mean opening over
+    # the sample (it follows the 0.12 step through its lag; the flows are affine in the opening).
+    h, tau = 1.0 / RATE, QUIET_RIG.valve.spool_time_constant_s
+    s_mean = 0.12 * (1.0 - tau / h * (1.0 - np.exp(-h / tau)))
+    flow = [ActuatorModel(r).flows(a["pressure_p"][0], a["pressure_n"][0], s_mean)[0]
+            for r, a in ((QUIET_RIG, logs[0]), (choke, logs[2]))]
+    assert flow[1] / flow[0] < 0.95  # b = 0.3 passes less in the subsonic range
+    assert rise(alt_b) / rise(base) == pytest.approx(flow[1] / flow[0], rel=0.01)
+    pr = base[0] / QUIET_RIG.supply.supply_pressure_Pa
+    assert flow_function(pr, 0.3) < 0.9 * flow_function(pr, QUIET_RIG.valve.critical_pressure_ratio)
 
 
 # --- paired runs: every fault of the vocabulary ---------------------------------------------------

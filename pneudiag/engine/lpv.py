@@ -426,7 +426,8 @@ def reversal_variance(v0, v1, P, F, dt):
     The step linearises the friction phi(v) = (F_c + F_s exp(-(v/v_s)^2)) tanh(v / v_eps) at
     v0 (F_s = 0: plain Coulomb). Where the velocity passes the knee (|v| ~ v_eps, or the
     Stribeck hump |v| ~ v_s) within the step the real friction leaves that line by
-    r = |phi(v1) - phi(v0) - phi'(v0) (v1 - v0)|  (<= 2 (F_c + F_s)),
+    r = |phi(v1) - phi(v0) - phi'(v0) (v1 - v0)|  (<= 2 F_c for plain Coulomb; with the Stribeck
+    term about 2 (F_c + F_s), more where the tangent at v0 is on the Stribeck slope),
     for part of the step: a velocity error of up to r dt / m, uniform over that range, hence
     (r dt / m)^2 / 3. Zero on the linear stretches (stuck, or sliding well clear of v = 0).
     """
