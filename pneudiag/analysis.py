@@ -9,7 +9,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from .engine.leaktest import DEFAULT_LIMIT, analyse_leak_test, is_leak_test, polytropic_index_for
+from .engine.leaktest import DEFAULT_LIMIT, analyse_leak_test, hold_polytropic_index, is_leak_test
 from .engine.pipeline import Diagnoser
 from .engine.result import ActuatorResult, Finding, error_result
 from .engine.rules import Rules
@@ -76,7 +76,7 @@ class Analyzer:
 
     def _leak_test(self, log: Log, act, file: str, why: str) -> ActuatorResult:
         tests = analyse_leak_test(act, self.rig, limit_percent_per_min=self.leak_limit_percent_per_min,
-                                  polytropic_index=polytropic_index_for(log), valve_null_v=log.valve_null_v)
+                                  polytropic_index=hold_polytropic_index(self.rig), valve_null_v=log.valve_null_v)
         res = ActuatorResult(file=file, actuator=act.name, status="healthy", mode="leak_test",
                              channels=act.channels, duration_s=float(act.time_s[-1] - act.time_s[0]),
                              samples=act.n_samples, metadata=dict(log.metadata), leak_tests=tests,

@@ -43,7 +43,7 @@ _ALT_UNITS: dict[str, tuple[str, float]] = {
     "mm_per_s": ("m_per_s", 1e-3),
     "N_per_mm": ("N_per_m", 1e3),
 }
-_UNITLESS = {"through_rod", "critical_pressure_ratio", "polytropic_index"}
+_UNITLESS = {"through_rod", "critical_pressure_ratio", "polytropic_index", "hold_polytropic_index"}
 # Optional in [valve]: K of eq. (15) from a datasheet; sets max_orifice_area_m2 (see with_valve_gain).
 GAIN_KEY = "gain_kg_per_s_per_V"
 # Optional in [valve]: ISO 6358 sonic conductance C of one fully open metering edge; sets
@@ -78,7 +78,7 @@ def _check_value(section: str, name: str, value, path: str) -> None:
         if not 0.0 < value < 1.0:
             raise RigError(path, key, f"must lie between 0 and 1, not {value}")
         return
-    if name == "polytropic_index":
+    if name in ("polytropic_index", "hold_polytropic_index"):
         if not 1.0 <= value <= GAMMA_AIR:  # isothermal .. adiabatic
             raise RigError(path, key, f"must lie between 1.0 (isothermal) and {GAMMA_AIR} (adiabatic), not {value}")
         return

@@ -10,8 +10,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from pneudiag.engine.leaktest import (
-    DEFAULT_LIMIT, STANDARD_AIR_KG_PER_M3, NotALeakTest, analyse_leak_test, analyse_log, is_leak_test,
-    polytropic_index_for,
+    DEFAULT_LIMIT, STANDARD_AIR_KG_PER_M3, NotALeakTest, analyse_leak_test, analyse_log, hold_polytropic_index,
+    is_leak_test,
 )
 from pneudiag.io import ReadOptions, parse_map, read_log
 from pneudiag.logdata import ActuatorLog
@@ -56,7 +56,7 @@ def test_zillen_files_are_leak_tests(zillen):
         assert ok, f"{name}: {reason}"
         assert "no position" in reason and "no valve command" in reason
         assert [lt.chamber for lt in tests] == ["chamber_p"], name
-        assert polytropic_index_for(log) == 1.0  # a measurement: isothermal
+        assert hold_polytropic_index(None) == 1.0  # without a rig: isothermal
 
 
 def test_zillen_table_pass_fail_and_ordering(zillen):
@@ -164,16 +164,30 @@ def test_simulated_leak_is_recognised_and_fails(sim_leak):
 
 
 def test_simulated_leak_area_within_15_percent(sim_leak):
-    """The simulator's chambers are adiabatic (k = gamma, no heat transfer): analysed with that
-    k the equivalent orifice comes out right; isothermal k = 1 overstates it by exactly gamma."""
+    """A hold outlasts the chamber's thermal time constant: the simulator integrates it with the
+    rig's hold_polytropic_index (1.0 by default), and the analysis uses the same key, whoever
+    wrote the log. Analysed with the adiabatic k = gamma the orifice would come out gamma x small."""
     act = sim_leak.actuator()
-    assert polytropic_index_for(sim_leak) == GAMMA_AIR
-    [adiabatic] = analyse_leak_test(act, Rig(), polytropic_index=GAMMA_AIR)
-    assert adiabatic.leak_area_mm2 == pytest.approx(TRUE_AREA_MM2, rel=0.15)
-    assert adiabatic.leak_area_mm2 == pytest.approx(TRUE_AREA_MM2, rel=0.02)  # in fact much closer
-    [isothermal] = analyse_leak_test(act, Rig())
+    assert hold_polytropic_index(Rig()) == 1.0
+    [isothermal] = analyse_leak_test(act, Rig(), polytropic_index=hold_polytropic_index(Rig()))
     assert isothermal.polytropic_index == 1.0
+    assert isothermal.leak_area_mm2 == pytest.approx(TRUE_AREA_MM2, rel=0.15)
+    assert isothermal.leak_area_mm2 == pytest.approx(TRUE_AREA_MM2, rel=0.02)  # in fact much closer
+    [adiabatic] = analyse_leak_test(act, Rig(), polytropic_index=GAMMA_AIR)
     assert isothermal.leak_area_mm2 / adiabatic.leak_area_mm2 == pytest.approx(GAMMA_AIR, rel=1e-3)
+    # The analysis does not depend on who wrote the log: the same data without the
+    # simulator's metadata give the same result.
+    anonymous = type(sim_leak)(source="<measured>", time_s=sim_leak.time_s, actuators=sim_leak.actuators,
+                               metadata={k: v for k, v in sim_leak.metadata.items() if k != "generator"})
+    assert analyse_log(anonymous, Rig())["axis-1"][0].leak_area_mm2 == analyse_log(sim_leak, Rig())["axis-1"][0].leak_area_mm2
+    # A rig whose holds are not isothermal (a key of its own) is simulated and analysed with its k.
+    import dataclasses
+
+    warm = Rig().with_(cylinder=dataclasses.replace(Rig().cylinder, hold_polytropic_index=1.3))
+    log = simulate(warm, SimConfig(profile="leak-test", duration_s=30, faults=(parse_fault(LEAK),)))[0]
+    [lt] = analyse_log(log, warm)["axis-1"]
+    assert lt.polytropic_index == 1.3 and lt.leak_area_mm2 == pytest.approx(TRUE_AREA_MM2, rel=0.02)
+    adiabatic = isothermal  # the flow check below is the same for either
     # Leak flow at the rig's 6 bar(g) supply, l/min of standard air (1.204 kg/m^3).
     rig = Rig()
     m_dot = float(orifice_flow(TRUE_AREA_MM2 * 1e-6, rig.supply.supply_pressure_Pa, ATM_PA, rig.supply.temperature_K))
@@ -199,7 +213,7 @@ def test_simulated_pressures_only(sim_leak):
     bare = ActuatorLog(act.name, act.time_s, {c: act[c] for c in ("pressure_p", "pressure_n")})
     ok, reason = is_leak_test(bare)
     assert ok and "no position" in reason
-    [lt] = analyse_leak_test(bare, Rig(), polytropic_index=GAMMA_AIR, volume_m3=Rig().cylinder.dead_volume_p_m3
+    [lt] = analyse_leak_test(bare, Rig(), polytropic_index=hold_polytropic_index(Rig()), volume_m3=Rig().cylinder.dead_volume_p_m3
                              + Rig().cylinder.area_p_m2 * Rig().cylinder.stroke_m)
     assert lt.start_s < 2.0  # the end of the fill, still fed: the decay onset is then fitted
     assert lt.decay_onset_s == pytest.approx(2.0, abs=0.3)

@@ -19,12 +19,13 @@ time constant of a cylinder chamber of ~100 cm^3 at 7 bar (air mass ~0.8 g, c_v 
 wall area ~0.013 m^2, h ~ 10-20 W/(m^2 K)) is 2-5 s, while a leak test lasts tens of
 seconds to minutes and a leak worth reporting empties the chamber over minutes; the air
 therefore sits at wall temperature and the decay is isothermal, k = 1 (the default).
-pneudiag's own model (eq. 6-11), and so its simulator, integrates the adiabatic chamber
-equation with no heat transfer at a fixed gas temperature: its decay is k = gamma = 1.4
-times faster for the same hole. Since k and A only appear as the product k A / V, the data
-cannot tell them apart; analysing a simulated log with k = 1 overestimates the area by
-exactly gamma. :func:`polytropic_index_for` gives the right k for a log (gamma for logs
-written by ``pneudiag simulate``, 1 for measurements) and :func:`analyse_log` applies it.
+Since k and A only appear as the product k A / V, the data cannot tell them apart: k is the
+rig's ``cylinder.hold_polytropic_index`` (:func:`hold_polytropic_index`; 1.0 by default, and
+1 without a rig), never a property of who wrote the log. It is a key of its own, apart from
+``cylinder.polytropic_index`` (the chamber air during strokes, 1.2-1.4 on real rigs):
+a stroke lasts a fraction of the thermal time constant, a hold many of them. The simulator
+integrates a leak-test profile with the hold's index for the same reason, so simulated and
+measured holds are analysed alike.
 
 The fit. The ODE is autonomous in P, so its solution is one *unit decay curve* shifted and
 stretched in time: with tau(P) = integral_P^Ptop dp / (k R T m_dot(1 m^2, p, P_atm)),
@@ -55,7 +56,7 @@ from scipy.integrate import cumulative_trapezoid
 from scipy.optimize import least_squares, minimize_scalar
 
 from ..logdata import ActuatorLog, Log
-from ..model.params import GAMMA_AIR, R_AIR_J_PER_KG_K, Rig, Supply, Valve
+from ..model.params import R_AIR_J_PER_KG_K, Rig, Supply, Valve
 from ..model.valve import orifice_flow
 from ..units import ATM_PA
 from .result import LeakTest
@@ -278,16 +279,15 @@ def _max_rise(y: np.ndarray) -> float:
 # Analysis
 
 
-def polytropic_index_for(log: Log) -> float:
-    """k for the decay model: gamma for logs pneudiag simulated (adiabatic chambers, no heat
-    transfer, see the module docstring), 1 (isothermal) for measurements."""
-    return GAMMA_AIR if str(log.metadata.get("generator", "")).startswith("pneudiag simulate") else ISOTHERMAL
+def hold_polytropic_index(rig: Rig | None) -> float:
+    """k for the decay model: the rig's hold_polytropic_index (isothermal without a rig)."""
+    return ISOTHERMAL if rig is None else float(rig.cylinder.hold_polytropic_index)
 
 
 def analyse_log(log: Log, rig: Rig | None = None, **options) -> dict[str, list[LeakTest]]:
     """:func:`analyse_leak_test` on every actuator of ``log`` that holds a leak test, with k
-    and the valve null taken from the log (``options`` override them)."""
-    options.setdefault("polytropic_index", polytropic_index_for(log))
+    from the rig and the valve null from the log (``options`` override them)."""
+    options.setdefault("polytropic_index", hold_polytropic_index(rig))
     if rig is None and log.valve_null_v is not None:
         options.setdefault("valve_null_v", log.valve_null_v)
     out = {}

@@ -30,6 +30,10 @@ class Cylinder:
     # for gamma: 1.4 (adiabatic, the paper's) for fast strokes, towards 1.0 (isothermal) when
     # the walls exchange heat within a stroke (slow motion, small chambers, long holds).
     polytropic_index: float = GAMMA_AIR
+    # ... and during a pressure hold (a leak test): the chamber's thermal time constant (2-5 s for
+    # ~100 cm^3 at 7 bar, engine.leaktest) is far shorter than a hold of tens of seconds, so the
+    # held air sits at wall temperature: isothermal, 1.0.
+    hold_polytropic_index: float = 1.0
 
     @property
     def area_p_m2(self) -> float:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -159,6 +160,10 @@ def _settle(model: ActuatorModel, x0: float, dt: float, substeps: int) -> np.nda
 def simulate(rig: Rig, cfg: SimConfig) -> tuple[Log, dict]:
     """A log of ``cfg`` on ``rig`` and its ground truth (JSON-ready dict)."""
     cfg.check()
+    if cfg.profile == "leak-test":
+        # A hold outlasts the chambers' thermal time constant many times over: its air follows
+        # the rig's hold index (isothermal by default), as engine.leaktest analyses it.
+        rig = rig.with_(cylinder=dataclasses.replace(rig.cylinder, polytropic_index=rig.cylinder.hold_polytropic_index))
     model = ActuatorModel(rig)
     dt = 1.0 / cfg.rate_hz
     n = int(round(cfg.duration_s * cfg.rate_hz)) + 1
