@@ -193,7 +193,8 @@ def test_calibration_on_healthy_logs_gives_unit_scales_and_thresholds():
         assert 0.1 < n.std < 3.0 and abs(n.mean) < 0.5, (name, n)
         assert n.h_up >= 8.0 and n.h_var >= 8.0
     assert cal.healthy_hours == pytest.approx(2 * 29.5 / 3600, rel=0.05)
-    assert any("extrapolated" in note for note in notes)
+    assert any("extrapolate" in note and "beyond what was seen" in note for note in notes)
+    assert any(note.startswith("threshold firmness:") for note in notes)
 
 
 def test_uncalibrated_rig_says_so():

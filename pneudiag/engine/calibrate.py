@@ -28,6 +28,38 @@ from .rules import load_rules
 MIN_HOURS_WARNING = 0.5
 
 
+def threshold_firmness(peaks, x_logs, hours: float, per_statistic_hours: float, norms, shape_for) -> str | None:
+    """How firm the thresholds are: each recalibrated on either half of the healthy logs (the
+    even and the odd ones, or each log's two halves when there is one); the largest relative
+    change says what the data pin down, and which statistic it is."""
+    n_logs = len(x_logs)
+    halves: list[dict] = [{}, {}]
+    for (rname, kind), chunks in peaks.items():
+        for i, c in enumerate(chunks):
+            if n_logs >= 2:
+                halves[i % 2].setdefault((rname, kind), []).append(c)
+            else:
+                mid = len(c) // 2
+                halves[0].setdefault((rname, kind), []).append(c[:mid])
+                halves[1].setdefault((rname, kind), []).append(c[mid:])
+    worst, where = 0.0, None
+    for half in halves:
+        for (rname, kind), chunks in half.items():
+            pk = np.concatenate(chunks)
+            if not len(pk):
+                continue
+            h_half = calibrate_threshold(pk, hours / 2, per_statistic_hours, max_shape=shape_for(rname))
+            h = norms[rname].threshold(kind)
+            change = abs(h_half - h) / h
+            if change > worst:
+                worst, where = change, f"{rname}:{kind}"
+    if where is None:
+        return None
+    verdict = "firm" if worst < 0.2 else ("fair" if worst < 0.5 else "loose: more healthy logs, over the profiles the rig runs, would move them")
+    return (f"threshold firmness: recalibrated on either half of the healthy logs, the thresholds move by at most "
+            f"{100 * worst:.0f} % ({where}): {verdict}")
+
+
 FLOW_ERRORS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
 FORCE_ERRORS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
 
@@ -137,12 +169,19 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     # false_alarm_hours, so each gets 1 / len(peaks) of it (Bonferroni; they are correlated,
     # which only makes it conservative).
     per_statistic_hours = false_alarm_hours * len(peaks)
+
+    def shape_for(rname: str) -> float:
+        return max_tail_shape if max_tail_shape is not None else (0.0 if rname in maps else MAX_TAIL_SHAPE)
+
     for (rname, kind), chunks in peaks.items():
-        shape = max_tail_shape if max_tail_shape is not None else (0.0 if rname in maps else MAX_TAIL_SHAPE)
-        h = calibrate_threshold(np.concatenate(chunks), hours, per_statistic_hours, max_shape=shape)
+        h = calibrate_threshold(np.concatenate(chunks), hours, per_statistic_hours, max_shape=shape_for(rname))
         setattr(norms[rname], f"h_{kind}", h)
+    firmness = threshold_firmness(peaks, x_logs, hours, per_statistic_hours, norms, shape_for)
+    if firmness is not None:
+        notes.append(firmness)
     if hours < MIN_HOURS_WARNING:
         notes.append(f"only {hours * 60:.0f} min of healthy operation: thresholds for one false alarm per "
-                     f"{false_alarm_hours:g} h are extrapolated far; more healthy logs make them firmer")
+                     f"{false_alarm_hours:g} h extrapolate {false_alarm_hours / hours:.0f} x beyond what was seen; "
+                     f"{MIN_HOURS_WARNING * 60:.0f} min or more of healthy logs, over the profiles the rig runs, make them firmer")
     cal = Calibration(norms, base.tuning, false_alarm_hours, hours, source)
     return cal, notes

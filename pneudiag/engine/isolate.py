@@ -79,7 +79,12 @@ def _run(model: ActuatorModel, w: Window, used, tuning: FilterTuning, est: Estim
         p0[4] = spool_var0
     # A fault's size is a constant (or a slow ramp): a slow random walk, 2 % of its typical
     # size per sqrt(s), so that it cannot wander to absorb what another fault explains better.
-    q = np.concatenate([tuning.vector(), np.full(n_aug, (0.02 * est.theta_scale) ** 2 if n_aug else 0.0)])
+    # After the states' densities, the model's relative errors (ekf._relative_errors): every
+    # hypothesis filter carries the same model error as the detection filter, so that a fault
+    # is not chosen for explaining what the model gets wrong in a fast stroke.
+    q = np.concatenate([tuning.vector(), np.full(n_aug, (0.02 * est.theta_scale) ** 2 if n_aug else 0.0),
+                        [tuning.flow_error**2, tuning.force_error**2]])
+    aug = slice(NZ, NZ + n_aug)
     if n_aug == 2:  # drift: b is driven by d; only d wanders
         q[NZ] = (est.theta_scale * 1e-3) ** 2
         prior[0] = (est.theta_scale * 0.1) ** 2
@@ -103,11 +108,11 @@ def _run(model: ActuatorModel, w: Window, used, tuning: FilterTuning, est: Estim
     # first sample: over +-ONSET_SLACK_S the size may jump (a large random walk, a prior's
     # worth of variance over the stretch), then it wanders slowly (q).
     frozen = q.copy()
-    frozen[NZ:] = 0.0
+    frozen[aug] = 0.0
     slack = max(1, int(ONSET_SLACK_S / dt))
     k_free, k_set = max(1, w.k_on - slack), min(len(b.t) - 1, w.k_on + slack)
     loose = q.copy()
-    loose[NZ:] = prior / (dt * (k_set - k_free))
+    loose[aug] = prior / (dt * (k_set - k_free))
     first = seg(0, k_free, z0, np.diag(p0), frozen)
     z1, P1 = first[5], first[6].copy()
     P1[NZ:, :] = 0.0

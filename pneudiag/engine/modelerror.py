@@ -248,6 +248,8 @@ class Whitener:
         if los:  # one filter, one operating point: the channels share the training range
             self.lo, self.hi = np.min(los, axis=0), np.max(his, axis=0)
         self.hist = np.zeros((m, p))
+        self.n_judged = 0  # unmasked samples seen, and how many lay outside the training range
+        self.n_outside = 0
 
     @property
     def any(self) -> bool:
@@ -266,6 +268,7 @@ class Whitener:
     def push(self, r: np.ndarray, zs: np.ndarray, u_open: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Whitened residuals for the channels with a map; the others are returned as given."""
         Mf, Vf = self.features(zs, u_open)
+        self._count_outside(Mf, Vf, mask)
         w = whiten(np.ascontiguousarray(r, dtype=float), Mf, Vf, np.ascontiguousarray(mask), self.beta, self.gamma,
                    self.ar, self.sd, self.lo, self.hi, self.hist)
         out = r.copy()
@@ -274,12 +277,13 @@ class Whitener:
                 out[:, j] = w[:, j]
         return out
 
-    def outside(self, zs: np.ndarray, u_open: np.ndarray, mask: np.ndarray) -> float:
-        """Share of the unmasked samples whose operating point lies outside the training range."""
-        Mf, Vf = self.features(zs, u_open)
+    def _count_outside(self, Mf: np.ndarray, Vf: np.ndarray, mask: np.ndarray) -> None:
         f = np.hstack([Mf, Vf])[~mask]
-        if not len(f):
-            return 0.0
         span = np.maximum(self.hi - self.lo, 1e-9)
-        out = ((f < self.lo - 0.05 * span) | (f > self.hi + 0.05 * span)).any(axis=1)
-        return float(out.mean())
+        self.n_judged += len(f)
+        self.n_outside += int(((f < self.lo - 0.05 * span) | (f > self.hi + 0.05 * span)).any(axis=1).sum())
+
+    @property
+    def outside_fraction(self) -> float:
+        """Share of the unmasked samples so far whose operating point lay outside the training range."""
+        return self.n_outside / self.n_judged if self.n_judged else 0.0

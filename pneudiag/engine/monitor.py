@@ -48,6 +48,7 @@ from .stages import WARMUP_S
 GAP_FACTOR = 1.5  # as io.read's default: an interval this many dt long skipped at least one sample
 NEAR_S = 0.5  # crossings this soon after the first are reported with it (Finding.residuals)
 LOOKBACK_S = 60.0
+OUTSIDE_NOTE = 0.05  # say so when more of a log than this lies outside the calibrated operating range
 BASELINE_S = 5.0  # isolate.BASELINE_S: healthy readings before the onset for the signal tests
 
 ARMED, ISOLATING, HOLD, LATCHED = "armed", "isolating", "hold", "latched"
@@ -359,6 +360,11 @@ class Monitor:
         if not self.diag.calibration.calibrated:
             res.notes.append("thresholds are not calibrated for this rig: run `pneudiag fit` on healthy logs "
                              "(defaults are conservative and may miss small faults)")
+        if self.started and self.stage.whitener.any and self.stage.whitener.outside_fraction > OUTSIDE_NOTE:
+            res.notes.append(f"{100 * self.stage.whitener.outside_fraction:.0f} % of the judged samples lie outside the "
+                             "operating range the thresholds were calibrated on (speeds, openings, pressures, rates): there "
+                             "the model-error map is held at its edge; calibrating on healthy logs of this kind of run "
+                             "(`pneudiag fit`) makes the verdict firmer")
         if self.out_of_order:
             res.notes.append(f"{self.out_of_order} samples dropped: their time was not after the sample before")
         if self.gaps:
