@@ -137,19 +137,27 @@ def _run(task):
     """Simulate one log and analyse it; returns the facts the indices need."""
     kind, rig_name, true_rig, fitted, cfg, fault = task
     log, _ = simulate(true_rig, cfg)
+    truth = None if fault is None else (f"{fault.cls}/{fault.component}/{fault.kind}", fault.size_si, fault.onset_s)
+    return analyse_log(kind, rig_name, fitted, log, cfg.profile, cfg.seed, truth)
+
+
+def analyse_log(kind: str, rig_name: str, fitted: Rig, log, profile: str, seed: int,
+                truth: tuple[str, float | None, float] | None) -> dict:
+    """Analyse one simulated log with the fitted rig, as `analyze` does; the facts the indices
+    need. ``truth``: (class/component/kind, size in SI, onset s) of the injected fault, or None."""
     analyzer = Analyzer(fitted, load_rules(), keep_traces=kind == "healthy")
     t0 = time.perf_counter()
     res = list(analyzer.analyze_log(log, "bench"))[0]
     elapsed = time.perf_counter() - t0
-    out = {"kind": kind, "rig": rig_name, "profile": cfg.profile, "seed": cfg.seed, "status": res.status,
+    out = {"kind": kind, "rig": rig_name, "profile": profile, "seed": seed, "status": res.status,
            "duration_s": res.duration_s, "masked": res.masked_fraction, "analysis_s": elapsed, "error": res.error}
     if res.traces is not None:
         # How close the healthy log came to an alarm: the largest statistic / threshold.
         tr = res.traces
         ratio, stat = max((float(np.max(v)) / tr.thresholds[k], k) for k, v in tr.statistics.items())
         out.update(peak_ratio=ratio, peak_statistic=stat)
-    if fault is not None:
-        out.update(truth=f"{fault.cls}/{fault.component}/{fault.kind}", size_si=fault.size_si, onset_s=fault.onset_s)
+    if truth is not None:
+        out.update(truth=truth[0], size_si=truth[1], onset_s=truth[2])
     if res.faults:
         f = res.faults[0]
         out.update(found=f"{f.cls}/{f.component}/{f.kind}", detected_s=f.detected_s, onset_est_s=f.onset_s,
@@ -202,6 +210,10 @@ def indices(rows: list[dict]) -> dict:
     healthy = [r for r in rows if r["kind"] == "healthy"]
     hours = sum(r["duration_s"] * (1 - r["masked"]) for r in healthy) / 3600
     false_alarms = sum(r["status"] == "faulty" for r in healthy)
+    # The part of a faulty log before its onset is healthy operation too; an alarm there is a false one.
+    faulty = [r for r in rows if r["kind"].startswith("fault")]
+    pre_onset_hours = sum(min(r["onset_s"], r["duration_s"]) for r in faulty) / 3600
+    early_alarms = sum("detected_s" in r and r["detected_s"] < r["onset_s"] for r in faulty)
     per_kind = defaultdict(list)
     for r in rows:
         if r["kind"].startswith("fault"):
@@ -239,6 +251,11 @@ def indices(rows: list[dict]) -> dict:
         "healthy_closest_approach": closest,
         "healthy_hours": hours, "healthy_logs": len(healthy), "healthy_false_alarms": false_alarms,
         "false_alarms_per_100h": false_alarms / hours * 100 if hours else None,
+        "healthy_alarm_fraction": false_alarms / len(healthy) if healthy else None,
+        "pre_onset_hours": pre_onset_hours, "early_alarms": early_alarms,
+        "false_alarms_per_hour_all": ((false_alarms + early_alarms) / (hours + pre_onset_hours)
+                                      if hours + pre_onset_hours else None),
+        "analysis_errors": sum(r["status"] == "error" for r in rows),
         "nominal_detection_rate": len(det_nom) / len(nominal) if nominal else None,
         "nominal_median_delay_s": float(np.median([r["detected_s"] - r["onset_s"] for r in det_nom])) if det_nom else None,
         "nominal_class_rate": (sum(r["found"].split("/")[0] == r["truth"].split("/")[0] for r in det_nom) / len(det_nom)) if det_nom else None,
@@ -249,28 +266,48 @@ def indices(rows: list[dict]) -> dict:
     }
 
 
-def markdown(ix: dict, fits: dict, args, elapsed: float) -> str:
+def machine() -> str:
     cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), "?")
-    pct = lambda v: "–" if v is None else f"{100 * v:.0f} %"  # noqa: E731
+    return f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}"
+
+
+def command_line(args) -> str:
     iso = f" --q-velocity-isolation {args.q_velocity_isolation:g}" if getattr(args, "q_velocity_isolation", None) else ""
-    lines = [f"Command: `python benchmarks/detection.py{' --quick' if args.quick else ''} --workers {args.workers} "
-             f"--healthy-hours {args.healthy_hours:g}{iso}`; {elapsed / 60:.0f} min on {os.cpu_count()} cores ({cpu}), "
-             f"Python {platform.python_version()}.", "",
-             f"- healthy: {ix['healthy_hours']:.1f} h of operation (unmasked) in {ix['healthy_logs']} logs, "
-             f"**{ix['healthy_false_alarms']} false alarms** ({ix['false_alarms_per_100h'] or 0:.2f} per 100 h); "
-             "closest approach of a healthy statistic to its threshold, per rig: "
+    suite = f" --suite {args.suite}" if getattr(args, "suite", None) else ""
+    return (f"python benchmarks/detection.py{suite}{' --quick' if args.quick else ''} --workers {args.workers} "
+            f"--healthy-hours {args.healthy_hours:g}{iso}")
+
+
+def _pct(v) -> str:
+    return "–" if v is None else f"{100 * v:.0f} %"
+
+
+def tables_markdown(ix: dict) -> list[str]:
+    """The indices as the lines and tables BENCHMARKS.md shows (shared by both suites)."""
+    pct = _pct
+    tf = ix["target_faults"]
+    lines = [f"- healthy: {ix['healthy_hours']:.1f} h of operation (unmasked) in {ix['healthy_logs']} logs, "
+             f"**{ix['healthy_false_alarms']} false alarms** ({ix['false_alarms_per_100h'] or 0:.2f} per 100 h"
+             + (f", on {pct(ix['healthy_alarm_fraction'])} of the healthy logs" if ix.get("healthy_alarm_fraction") is not None else "")
+             + "); closest approach of a healthy statistic to its threshold, per rig: "
              + (", ".join(f"{rig} {c['ratio']:.2f} ({c['statistic']}, seed {c['seed']})"
-                          for rig, c in ix.get("healthy_closest_approach", {}).items()) or "not recorded"),
-             f"- nominal faults: detected **{pct(ix['nominal_detection_rate'])}**, median delay "
-             f"**{ix['nominal_median_delay_s'] if ix['nominal_median_delay_s'] is None else round(ix['nominal_median_delay_s'], 3)} s**; "
-             f"of the detected: class right {pct(ix['nominal_class_rate'])}, component right "
-             f"{pct(ix['nominal_component_rate'])}, kind right {pct(ix['nominal_kind_rate'])}",
-             f"- the faults issue #3 names (biases, gain loss, null shift, leaks, stuck sensors and spool), nominal size: "
-             f"detected **{pct(ix['target_faults']['detection_rate'])}** of {ix['target_faults']['runs']}, median delay "
-             f"**{ix['target_faults']['median_delay_s']:.3f} s**; class right {pct(ix['target_faults']['class_rate'])}, "
-             f"component right {pct(ix['target_faults']['component_rate'])}", "",
-             "| fault | size × nominal | runs | detected | early alarm | median delay [s] | class | component | kind | truth in alternatives |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+                          for rig, c in ix.get("healthy_closest_approach", {}).items()) or "not recorded")]
+    if "pre_onset_hours" in ix:
+        all_rate = ix["false_alarms_per_hour_all"]
+        lines.append(f"- with the {ix['pre_onset_hours']:.1f} h before the onsets of the faulty logs: {ix['early_alarms']} early "
+                     f"alarms; all false alarms {'–' if all_rate is None else f'{all_rate:.2f}'} per hour of healthy operation"
+                     + (f"; {ix['analysis_errors']} logs could not be analysed" if ix.get("analysis_errors") else ""))
+    lines += [
+        f"- nominal faults: detected **{pct(ix['nominal_detection_rate'])}**, median delay "
+        f"**{ix['nominal_median_delay_s'] if ix['nominal_median_delay_s'] is None else round(ix['nominal_median_delay_s'], 3)} s**; "
+        f"of the detected: class right {pct(ix['nominal_class_rate'])}, component right "
+        f"{pct(ix['nominal_component_rate'])}, kind right {pct(ix['nominal_kind_rate'])}",
+        f"- the faults issue #3 names (biases, gain loss, null shift, leaks, stuck sensors and spool), nominal size: "
+        f"detected **{pct(tf['detection_rate'])}** of {tf['runs']}, median delay "
+        f"**{'–' if tf['median_delay_s'] is None else format(tf['median_delay_s'], '.3f')} s**; class right {pct(tf['class_rate'])}, "
+        f"component right {pct(tf['component_rate'])}", "",
+        "| fault | size × nominal | runs | detected | early alarm | median delay [s] | class | component | kind | truth in alternatives |",
+        "|---|---|---|---|---|---|---|---|---|---|"]
     for key, v in ix["per_kind"].items():
         d = "–" if v["median_delay_s"] is None else f"{v['median_delay_s']:.3f}"
         lines.append(f"| {v['truth']} | {v['scale']:g} | {v['runs']} | {pct(v['detection_rate'])} | {v['early_alarm']} | {d} | "
@@ -284,6 +321,12 @@ def markdown(ix: dict, fits: dict, args, elapsed: float) -> str:
     lines.append("|---|" + "---|" * len(cols))
     for truth, row in sorted(ix["confusion"].items()):
         lines.append(f"| {truth} | " + " | ".join(str(row.get(c, "")) for c in cols) + " |")
+    return lines
+
+
+def markdown(ix: dict, fits: dict, args, elapsed: float) -> str:
+    lines = [f"Command: `{command_line(args)}`; {elapsed / 60:.0f} min on {machine()}.", ""]
+    lines += tables_markdown(ix)
     lines += ["", "Fitted parameters (true → fitted) per rig:", ""]
     for rig, params in fits.items():
         items = ", ".join(f"{k.split('.')[1]} {v['true']:.3g}→{v['fitted']:.3g}{'' if v['identified'] else ' (kept)'}"
@@ -292,22 +335,19 @@ def markdown(ix: dict, fits: dict, args, elapsed: float) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="nominal sizes, one seed: a smoke run")
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--healthy-hours", type=float, default=10.0)
-    ap.add_argument("--train-logs", type=int, default=15, help="healthy 120 s logs per rig for fit (30 min)")
-    ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
-    ap.add_argument("--q-velocity-isolation", type=float,
-                    help="velocity process noise of the isolation filters, (m/s)^2/s (default: FilterTuning's); "
-                    "1e-5, detection's value, shows what the separate value buys")
-    ap.add_argument("--from-json", type=Path, help="re-render DIR/detection.md from a saved detection.json")
-    args = ap.parse_args()
-    if args.from_json:
-        saved = json.loads(args.from_json.read_text())
-        print(markdown(indices(saved["rows"]), saved["fits"], args, saved.get("elapsed_s", float("nan"))))
-        return
+def run_tasks(fn, tasks: list, workers: int, t0: float, label: str = "") -> list[dict]:
+    """``fn`` over ``tasks`` in a process pool, with progress on standard error."""
+    rows = []
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for i, row in enumerate(pool.map(fn, tasks, chunksize=4)):
+            rows.append(row)
+            if i % 50 == 0:
+                print(f"  {label}{i}/{len(tasks)} ({time.time() - t0:.0f} s)", file=sys.stderr)
+    return rows
+
+
+def own_suite(args) -> tuple[dict, str]:
+    """The suite simulated with pneudiag's own model: (saved document, markdown)."""
     t0 = time.time()
     tuning = None if args.q_velocity_isolation is None else FilterTuning(q_velocity_isolation=args.q_velocity_isolation)
     fitted, fits = {}, {}
@@ -316,18 +356,52 @@ def main() -> None:
         fitted[name], fits[name] = fit_rig(rig, args.train_logs, 120.0, tuning)
     tasks = build_tasks(args, fitted)
     print(f"{len(tasks)} logs to simulate and analyse", file=sys.stderr)
-    rows = []
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        for i, row in enumerate(pool.map(_run, tasks, chunksize=4)):
-            rows.append(row)
-            if i % 50 == 0:
-                print(f"  {i}/{len(tasks)} ({time.time() - t0:.0f} s)", file=sys.stderr)
+    rows = run_tasks(_run, tasks, args.workers, t0, "own ")
     ix = indices(rows)
     elapsed = time.time() - t0
+    return {"indices": ix, "fits": fits, "rows": rows, "elapsed_s": elapsed}, markdown(ix, fits, args, elapsed)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--suite", choices=("foreign", "own", "both"), default="both",
+                    help="foreign: the independent plant (benchmarks/foreign); own: pneudiag's own model; both (default)")
+    ap.add_argument("--quick", action="store_true", help="nominal sizes, one seed, few profiles: a smoke run of a few minutes")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--healthy-hours", type=float, default=None,
+                    help="hours of healthy test logs per suite (default 10; 20 min with --quick)")
+    ap.add_argument("--train-logs", type=int, default=15, help="own suite: healthy 120 s logs per rig for fit (30 min)")
+    ap.add_argument("--train-minutes", type=float, default=3.0, help="foreign suite: minutes of healthy logs per rig for fit")
+    ap.add_argument("--foreign-rigs", type=int, default=5, help="foreign suite: how many randomised rigs (seeds 1..N)")
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    ap.add_argument("--q-velocity-isolation", type=float,
+                    help="velocity process noise of the isolation filters, (m/s)^2/s (default: FilterTuning's); "
+                    "1e-5, detection's value, shows what the separate value buys")
+    ap.add_argument("--from-json", type=Path, help="re-render DIR/detection.md from a saved detection.json")
+    args = ap.parse_args()
+    if args.healthy_hours is None:
+        args.healthy_hours = 1 / 3 if args.quick else 10.0
+    if args.from_json:
+        saved = json.loads(args.from_json.read_text())
+        suites = saved if "indices" not in saved else {"own": saved}
+        for name, doc in suites.items():
+            if name == "foreign":
+                import detection_foreign
+                print(detection_foreign.markdown(indices(doc["rows"]), doc["fits"], args, doc.get("elapsed_s", float("nan"))))
+            else:
+                print(markdown(indices(doc["rows"]), doc["fits"], args, doc.get("elapsed_s", float("nan"))))
+        return
+    docs, parts = {}, []
+    if args.suite in ("foreign", "both"):
+        import detection_foreign  # benchmarks/ is on the path when this script runs
+        docs["foreign"], md = detection_foreign.foreign_suite(args)
+        parts.append("## Independent plants (benchmarks/foreign)\n\n" + md)
+    if args.suite in ("own", "both"):
+        docs["own"], md = own_suite(args)
+        parts.append("## pneudiag's own model\n\n" + md)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "detection.json").write_text(json.dumps({"indices": ix, "fits": fits, "rows": rows, "elapsed_s": elapsed},
-                                                        indent=1, default=float))
-    md = markdown(ix, fits, args, elapsed)
+    (args.out / "detection.json").write_text(json.dumps(docs, indent=1, default=float))
+    md = "\n".join(parts)
     (args.out / "detection.md").write_text(md)
     print(md)
 
