@@ -256,6 +256,9 @@ def indices(rows: list[dict]) -> dict:
         "false_alarms_per_hour_all": ((false_alarms + early_alarms) / (hours + pre_onset_hours)
                                       if hours + pre_onset_hours else None),
         "analysis_errors": sum(r["status"] == "error" for r in rows),
+        "per_rig_healthy": {rig: {"logs": sum(r["rig"] == rig for r in healthy),
+                                  "alarms": sum(r["rig"] == rig and r["status"] == "faulty" for r in healthy)}
+                            for rig in sorted({r["rig"] for r in healthy})},
         "nominal_detection_rate": len(det_nom) / len(nominal) if nominal else None,
         "nominal_median_delay_s": float(np.median([r["detected_s"] - r["onset_s"] for r in det_nom])) if det_nom else None,
         "nominal_class_rate": (sum(r["found"].split("/")[0] == r["truth"].split("/")[0] for r in det_nom) / len(det_nom)) if det_nom else None,
@@ -392,18 +395,22 @@ def main() -> None:
                 print(markdown(indices(doc["rows"]), doc["fits"], args, doc.get("elapsed_s", float("nan"))))
         return
     docs, parts = {}, []
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    def save():  # after each suite, so a long run keeps what it has measured
+        (args.out / "detection.json").write_text(json.dumps(docs, indent=1, default=float))
+        (args.out / "detection.md").write_text("\n".join(parts))
+
     if args.suite in ("foreign", "both"):
         import detection_foreign  # benchmarks/ is on the path when this script runs
         docs["foreign"], md = detection_foreign.foreign_suite(args)
         parts.append("## Independent plants (benchmarks/foreign)\n\n" + md)
+        save()
     if args.suite in ("own", "both"):
         docs["own"], md = own_suite(args)
         parts.append("## pneudiag's own model\n\n" + md)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "detection.json").write_text(json.dumps(docs, indent=1, default=float))
-    md = "\n".join(parts)
-    (args.out / "detection.md").write_text(md)
-    print(md)
+        save()
+    print("\n".join(parts))
 
 
 if __name__ == "__main__":

@@ -10,9 +10,10 @@ suite). Per randomised rig of ``benchmarks/foreign`` (seeds 1..--foreign-rigs):
      profiles; a fit that fails is reported (its error, and the rig is then calibrated on
      the nameplate start, as a user left without a fit would run), never a crash;
   2. healthy test logs (fresh seeds, all four profiles) for the false alarms;
-  3. faulty logs: every kind of ``foreign.nominal_faults`` at its nominal size on all four
-     profiles, and at 1/2, 1/4, 1/8 of it on one open-loop and one closed-loop profile;
-     abrupt at 8 s of 20 s. --quick: nominal sizes, two profiles (track, square).
+  3. faulty logs: every kind of ``foreign.nominal_faults`` at its nominal size in closed
+     and in open loop (track + square on odd rigs, track-sine + sine on even ones), and at
+     1/2, 1/4, 1/8 of it on one of the two, alternating; abrupt at 8 s of 20 s.
+     --quick: nominal sizes on one profile per fault (alternating), 20 min of healthy logs.
 Each log is analysed with the fitted rig (``pneudiag.analysis.Analyzer``, as `analyze`).
 """
 
@@ -39,7 +40,7 @@ HEALTHY_LOG_S = 300.0
 QUICK_HEALTHY_LOG_S = 120.0
 TRAIN_LOG_S = 30.0
 SCALES = (1.0, 0.5, 0.25, 0.125)
-SIZED_PROFILES = ("track", "square")  # open and closed loop for the fractional sizes
+HEALTHY_ORDER = ("track", "square", "track-sine", "sine")  # closed and open loop alternating
 
 
 def user_start(nameplate) -> Rig:
@@ -69,11 +70,18 @@ def fit_foreign(rig, train_minutes: float) -> tuple[Rig | None, dict]:
     n_logs = max(1, int(round(train_minutes * 60 / TRAIN_LOG_S)))
     logs = []
     for i in range(n_logs):
-        log, _ = simulate_log(rig, LogSpec(PROFILES[i % len(PROFILES)], TRAIN_LOG_S, seed=50_000 + i))
+        log, _ = simulate_log(rig, LogSpec(HEALTHY_ORDER[i % 4], TRAIN_LOG_S, seed=50_000 + i))
         logs.append((f"train{i}", log.actuator()))
     start = user_start(rig.nameplate)
     info = {"nameplate": {k: getattr(rig.nameplate, k) for k in rig.nameplate.__dataclass_fields__},
             "true": rig.summary(), "train_logs": n_logs, "train_s": n_logs * TRAIN_LOG_S}
+    tube_v = math.pi / 4 * rig.tube_diameter_m ** 2 * rig.tube_length_m
+    # The plant's values in the built-in model's terms, where it has them (for true -> fitted).
+    info["true_in_model_terms"] = {
+        "load.moving_mass_kg": rig.moving_mass_kg, "load.viscous_friction_N_s_per_m": rig.viscous_N_s_per_m,
+        "load.coulomb_friction_N": rig.coulomb_N, "cylinder.dead_volume_p_m3": rig.dead_volume_p_m3 + tube_v,
+        "cylinder.dead_volume_n_m3": rig.dead_volume_n_m3 + tube_v, "valve.max_orifice_area_m2": rig.valve_max_area_m2,
+        "valve.null_V": rig.null_true_V, "supply.supply_pressure_Pa": rig.regulator_Pa}
     fitted = start
     try:
         fit = identify(logs, start, skip_unusable=True)
@@ -120,18 +128,24 @@ def build_tasks(args, the_rigs: dict, fitted: dict) -> list:
         return tasks
     log_s = QUICK_HEALTHY_LOG_S if args.quick else HEALTHY_LOG_S
     n_healthy = max(1, int(math.ceil(args.healthy_hours * 3600 / log_s / len(usable))))
-    profiles = ("track", "square") if args.quick else PROFILES
     for r, name in enumerate(usable):
         rig = the_rigs[name]
         for i in range(n_healthy):
-            tasks.append(("healthy", rig, fitted[name], LogSpec(PROFILES[i % len(PROFILES)], log_s, 70_000 + i)))
+            tasks.append(("healthy", rig, fitted[name], LogSpec(HEALTHY_ORDER[(i + r) % 4], log_s, 70_000 + i)))
         scales = (1.0,) if args.quick else SCALES
+        # Closed loop (track, track-sine) and open loop (square, sine) for every fault; the
+        # pair of profiles alternates over rigs, so the suite covers all four.
+        pair = (("track", "square"), ("track-sine", "sine"))[r % 2]
         for j, (cls, comp, kind, size) in enumerate(nominal_faults(rig)):
-            for scale in scales:
+            for k, scale in enumerate(scales):
                 if size is None and scale != 1.0:
                     continue
-                for p, profile in enumerate(profiles if scale == 1.0 else SIZED_PROFILES):
-                    seed = 80_000 + 1000 * j + 100 * p + int(64 * scale)
+                if args.quick or scale != 1.0:  # one profile, open and closed loop alternating over faults and sizes
+                    profiles = (pair[(j + k) % 2],)
+                else:
+                    profiles = pair
+                for profile in profiles:
+                    seed = 80_000 + 1000 * j + 100 * PROFILES.index(profile) + int(64 * scale)
                     fault = Fault(cls, comp, kind, ONSET_S, None if size is None else size * scale)
                     tasks.append((f"fault@{scale:g}", rig, fitted[name], LogSpec(profile, FAULT_LOG_S, seed, (fault,))))
     return tasks
@@ -157,6 +171,13 @@ def markdown(ix: dict, fits: dict, args, elapsed: float) -> str:
         lines.append(f"| {name} | {npl['bore_m'] * 1e3:.0f} × {npl['stroke_m'] * 1e3:.0f} | {tr['moving_mass_kg']:.1f} | "
                      f"{tr['incline_deg']:.0f} | {npl['supply_gauge_Pa'] / 1e5:g} | {npl['command_min_V']:g}..{npl['command_max_V']:g} "
                      f"(null {npl['null_V']:g}) | {fit.replace('|', '/')} | {ths} | {ha_s} |")
+    lines += ["", "Fitted against the plant's values where the built-in model has an equivalent (true → fitted; "
+              "the plant's load force, Stribeck and static friction, lap, tube lag and polytropic exponent have none):", ""]
+    for name, info in fits.items():
+        true, par = info.get("true_in_model_terms", {}), info.get("parameters", {})
+        items = ", ".join(f"{k.split('.')[1]} {true[k]:.3g}→{par[k]['fitted']:.3g}{'' if par[k]['identified'] else ' (kept)'}"
+                          for k in true if k in par)
+        lines.append(f"- {name}: {items or info.get('fit', '?')}")
     lines.append("")
     lines += tables_markdown(ix)
     return "\n".join(lines) + "\n"
@@ -176,12 +197,5 @@ def foreign_suite(args) -> tuple[dict, str]:
     print(f"foreign: {len(tasks)} logs to simulate and analyse", file=sys.stderr)
     rows = run_tasks(_run, tasks, args.workers, t0, "foreign ")
     ix = indices(rows)
-    per_rig = {}
-    for r in rows:
-        if r["kind"] == "healthy":
-            d = per_rig.setdefault(r["rig"], {"logs": 0, "alarms": 0})
-            d["logs"] += 1
-            d["alarms"] += r["status"] == "faulty"
-    ix["per_rig_healthy"] = per_rig
     elapsed = time.time() - t0
     return {"indices": ix, "fits": fits, "rows": rows, "elapsed_s": elapsed}, markdown(ix, fits, args, elapsed)
