@@ -178,3 +178,26 @@ def test_every_nominal_fault_is_simulated():
         log, truth = simulate_log(rig, LogSpec("track", 0.6, 1, (Fault(cls, comp, kind, 0.3, size),)))
         assert np.all(np.isfinite(log.actuator()["position"])), (cls, comp, kind)
         assert truth["faults"][0]["kind"] == kind
+
+
+def test_cli_writes_a_log_pneudiag_reads_with_its_truth(tmp_path):
+    out = tmp_path / "leak.csv"
+    run = subprocess.run([sys.executable, "benchmarks/foreign", "--rig", "2", "--profile", "square", "--duration", "3",
+                          "--fault", "leakage/chamber_p/external*0.5@1.5", "-o", str(out)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120, env={"PYTHONPATH": str(ROOT), "PATH": ""})
+    assert run.returncode == 0, run.stderr
+    from pneudiag.io import read_log
+
+    log = read_log(out)
+    act = log.actuator()
+    assert set(act.channels) == {"valve_cmd", "position", "pressure_p", "pressure_n", "acceleration"}
+    assert act.n_samples == 3001 and log.valve_null_v == make_rig(2).nameplate.null_V
+    import json
+
+    truth = json.loads((tmp_path / "leak.truth.json").read_text())
+    f = truth["faults"][0]
+    assert (f["class"], f["component"], f["kind"], f["onset_s"]) == ("leakage", "chamber_p", "external", 1.5)
+    assert abs(f["magnitude_si"] - 0.5 * 0.05 * make_rig(2).valve_max_area_m2) < 1e-15
+    bad = subprocess.run([sys.executable, "benchmarks/foreign", "--fault", "leakage/chamber_q/external@1", "-o", str(out)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120, env={"PYTHONPATH": str(ROOT), "PATH": ""})
+    assert bad.returncode != 0 and "not simulated" in bad.stderr
