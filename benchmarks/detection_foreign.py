@@ -28,7 +28,7 @@ from dataclasses import replace
 import numpy as np
 
 from detection import analyse_log, command_line, indices, machine, run_tasks, tables_markdown
-from foreign import PROFILES, Fault, LogSpec, nominal_faults, rigs, simulate_log
+from foreign import PROFILES, Fault, LogSpec, benchmark_rigs, nominal_faults, simulate_log
 from pneudiag.engine.calibrate import calibrate
 from pneudiag.errors import PneudiagError
 from pneudiag.fit.identify import identify
@@ -186,7 +186,7 @@ def markdown(ix: dict, fits: dict, args, elapsed: float) -> str:
 def foreign_suite(args) -> tuple[dict, str]:
     """Fit, generate, analyse and score the foreign suite: (saved document, markdown)."""
     t0 = time.time()
-    the_rigs = rigs(tuple(range(1, args.foreign_rigs + 1)))
+    the_rigs = benchmark_rigs(tuple(range(1, args.foreign_rigs + 1)))
     fitted, fits = {}, {}
     for name, rig in the_rigs.items():
         print(f"foreign: commissioning rig {name} ({rig.nameplate.bore_m * 1e3:.0f} mm bore, "

@@ -7,6 +7,6 @@ foreign suite, run by ``benchmarks/detection.py --suite foreign``).
 """
 
 from .generate import PROFILES, Fault, LogSpec, nominal_faults, simulate_log
-from .rigs import ForeignRig, Nameplate, make_rig, rigs
+from .rigs import ForeignRig, Nameplate, benchmark_rigs, make_rig
 
-__all__ = ["PROFILES", "Fault", "ForeignRig", "LogSpec", "Nameplate", "make_rig", "nominal_faults", "rigs", "simulate_log"]
+__all__ = ["PROFILES", "Fault", "ForeignRig", "LogSpec", "Nameplate", "benchmark_rigs", "make_rig", "nominal_faults", "simulate_log"]

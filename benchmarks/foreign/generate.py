@@ -10,7 +10,7 @@ Profiles (parameters drawn from the log's seed, so logs of one rig differ):
               dwells 0.8-3 s
   track-sine  closed loop: sine tracking about mid-stroke, 20-40 % of the stroke, 0.2-0.6 Hz (slower where the valve is slow)
 Closed-loop logs draw their controller gains within 0.7-1.3 x the rig's tuning. Every log
-starts after a 2 s closed-loop hold at its start position (not logged), so it begins at
+starts after a 5 s closed-loop hold at its start position (not logged), so it begins at
 rest in force balance.
 """
 
@@ -27,7 +27,7 @@ from .rigs import ForeignRig
 
 PROFILES = ("square", "sine", "track", "track-sine")
 CLOSED_LOOP = ("track", "track-sine")
-WARMUP_S = 2.0
+WARMUP_S = 5.0  # long enough for the chambers to reach their mean pressures through the valve
 SUBSTEPS = 16  # 16 kHz inside 1 kHz logging
 SENSOR_CHANNELS = plant.SENSORS
 
@@ -139,15 +139,19 @@ def _drive(rig: ForeignRig, profile: str, t: np.ndarray, rng: np.random.Generato
 def commission(rig: ForeignRig, max_tries: int = 10) -> ForeignRig:
     """Detune the rig's position loop as a commissioning engineer would: a step from 30 % to
     the middle of the stroke with the gains at the top of the per-log range (1.3 x), and the
-    gains lowered by a quarter until the piston comes to rest (rms velocity < 2 mm/s over
-    the last second of 3 s)."""
+    gains lowered by a quarter until the loop does not oscillate: over the last second of
+    3 s the piston stays within 2 % of the stroke (stick-slip hunting of a millimetre or
+    two is left, as on real rigs) and the command is off its rails."""
     from dataclasses import replace
 
+    np_ = rig.nameplate
     for _ in range(max_tries):
         hot = replace(rig, kp_V_per_m=1.3 * rig.kp_V_per_m, ki_V_per_m_s=1.3 * rig.ki_V_per_m_s,
                       kd_V_s_per_m=1.3 * rig.kd_V_s_per_m)
-        _, _, st = simulate_log(hot, LogSpec("hold", 3.0, 0, start_position=0.3), return_states=True, _fixed_gains=True)
-        if np.sqrt(np.mean(st[-1000:, plant.V] ** 2)) < 2e-3:
+        log, _, st = simulate_log(hot, LogSpec("hold", 3.0, 0, start_position=0.3), return_states=True, _fixed_gains=True)
+        cmd = log.actuator()["valve_cmd"][-1000:]
+        railed = np.mean((cmd <= np_.command_min_V + 1e-9) | (cmd >= np_.command_max_V - 1e-9))
+        if np.ptp(st[-1000:, plant.X]) < 0.02 * np_.stroke_m and railed < 0.05:
             return rig
         rig = replace(rig, kp_V_per_m=0.75 * rig.kp_V_per_m, ki_V_per_m_s=0.75 * rig.ki_V_per_m_s,
                       kd_V_s_per_m=0.75 * rig.kd_V_s_per_m)

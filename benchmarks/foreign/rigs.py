@@ -208,10 +208,10 @@ def make_rig(seed: int, name: str | None = None) -> ForeignRig:
 
 
 P_ATM = plant.P_ATM
-DEFAULT_SEEDS = (1, 2, 3, 4, 5, 6, 7, 8)
+DEFAULT_SEEDS = (1, 2, 3, 4, 5)  # bores 20-63 mm, strokes 100-500 mm, 0.5-10 kg, 4.5-8 bar g
 
 
-def rigs(seeds=DEFAULT_SEEDS) -> dict[str, ForeignRig]:
+def benchmark_rigs(seeds=DEFAULT_SEEDS) -> dict[str, ForeignRig]:
     out = {}
     for s in seeds:
         r = make_rig(s)
