@@ -277,6 +277,10 @@ def machine() -> str:
 def command_line(args) -> str:
     iso = f" --q-velocity-isolation {args.q_velocity_isolation:g}" if getattr(args, "q_velocity_isolation", None) else ""
     suite = f" --suite {args.suite}" if getattr(args, "suite", None) else ""
+    if getattr(args, "sizes", None):
+        suite += " --sizes " + ",".join(f"{x:g}" for x in args.sizes)
+    if getattr(args, "fault_profiles", 2) != 2:
+        suite += f" --fault-profiles {args.fault_profiles}"
     return (f"python benchmarks/detection.py{suite}{' --quick' if args.quick else ''} --workers {args.workers} "
             f"--healthy-hours {args.healthy_hours:g}{iso}")
 
@@ -376,6 +380,10 @@ def main() -> None:
     ap.add_argument("--train-logs", type=int, default=15, help="own suite: healthy 120 s logs per rig for fit (30 min)")
     ap.add_argument("--train-minutes", type=float, default=3.0, help="foreign suite: minutes of healthy logs per rig for fit")
     ap.add_argument("--foreign-rigs", type=int, default=5, help="foreign suite: how many randomised rigs (seeds 1..N)")
+    ap.add_argument("--sizes", type=lambda v: tuple(float(x) for x in v.split(",")), default=None,
+                    help="foreign suite: fault sizes x nominal, comma-separated (default 1,0.5,0.25,0.125)")
+    ap.add_argument("--fault-profiles", type=int, choices=(1, 2), default=2,
+                    help="foreign suite: nominal faults on both loop types (2) or one profile, alternating (1)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     ap.add_argument("--q-velocity-isolation", type=float,
                     help="velocity process noise of the isolation filters, (m/s)^2/s (default: FilterTuning's); "

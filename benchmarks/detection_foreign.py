@@ -132,7 +132,7 @@ def build_tasks(args, the_rigs: dict, fitted: dict) -> list:
         rig = the_rigs[name]
         for i in range(n_healthy):
             tasks.append(("healthy", rig, fitted[name], LogSpec(HEALTHY_ORDER[(i + r) % 4], log_s, 70_000 + i)))
-        scales = (1.0,) if args.quick else SCALES
+        scales = (1.0,) if args.quick else tuple(getattr(args, "sizes", None) or SCALES)
         # Closed loop (track, track-sine) and open loop (square, sine) for every fault; the
         # pair of profiles alternates over rigs, so the suite covers all four.
         pair = (("track", "square"), ("track-sine", "sine"))[r % 2]
@@ -140,7 +140,8 @@ def build_tasks(args, the_rigs: dict, fitted: dict) -> list:
             for k, scale in enumerate(scales):
                 if size is None and scale != 1.0:
                     continue
-                if args.quick or scale != 1.0:  # one profile, open and closed loop alternating over faults and sizes
+                if args.quick or scale != 1.0 or getattr(args, "fault_profiles", 2) == 1:
+                    # one profile, open and closed loop alternating over faults, sizes and rigs
                     profiles = (pair[(j + k) % 2],)
                 else:
                     profiles = pair
