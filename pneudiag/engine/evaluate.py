@@ -105,6 +105,8 @@ def excursion_peaks(stat: np.ndarray) -> np.ndarray:
 
 
 MAX_TAIL_SHAPE = 0.5
+TAIL_FRACTION = 0.05  # the share of the largest excursion peaks the tail is fitted to
+TAIL_MIN = 50
 
 
 def tail_fit(exceedances: np.ndarray, max_shape: float = MAX_TAIL_SHAPE) -> tuple[float, float]:
@@ -127,7 +129,7 @@ def calibrate_threshold(peaks: np.ndarray, hours: float, false_alarm_hours: floa
     if hours <= 0 or len(peaks) == 0:
         return MIN_THRESHOLD
     peaks = np.sort(peaks)
-    n_tail = min(max(50, int(0.05 * len(peaks))), len(peaks))
+    n_tail = min(max(TAIL_MIN, int(TAIL_FRACTION * len(peaks))), len(peaks))
     tail = peaks[-n_tail:]
     u = float(tail[0])
     xi, sigma = tail_fit(tail[1:] - u, max_shape)
