@@ -19,18 +19,19 @@ Alarms, the latch and re-arm rule (the same in both modes):
    ``detection``, at once). Every other statistic crossing within ``NEAR_S`` of it is noted.
 2. isolating: when the isolation window (``rules.settings.isolation_window_s`` after the
    detection) has filled, or at ``close()`` with the window clipped, the candidate faults are
-   fitted over it (Diagnoser._isolate) and
-   - a fault not reported yet for this actuator becomes an ``alarm`` event and a finding;
-     the CUSUMs are re-armed (restarted at zero) at the window's end, so that a second,
-     different fault later on is detected and reported;
-   - the same fault again (it persists, and the restarted CUSUMs find it) is counted as a
-     repeat, not reported again; the next re-arm waits a hold-off that doubles with each
-     repeat (one isolation window, two, four ... at most ``lookback_s``), so that a persisting
-     fault costs a bounded share of the time;
-   - no fault of the rules explains the first alarm: the actuator's verdict is the model
-     mismatch (status ``error``, as `analyze` reports it) and the monitor latches: the model
-     does not describe this machine, so later alarms would say nothing new. A later
-     unexplained alarm after a fault was found is counted, with the same hold-off.
+   fitted over it (Diagnoser._isolate).
+3. latch: the statistics that crossed in this episode are latched: they never alarm again in
+   this run (the fault found persists, and the healthy model's residuals stay off while it
+   does). Every other statistic is re-armed, restarted at zero at the window's end.
+4. A fault not reported yet for this actuator becomes an ``alarm`` event and a finding; the
+   same fault again (a persisting fault that reached another statistic) is counted as a
+   repeat, not reported again. So a second, different fault later on is reported when it
+   moves a statistic the first did not, and an actuator is isolated at most once per
+   statistic (bounded work however long a fault persists).
+5. No fault of the rules explains the *first* alarm: the verdict is the model mismatch
+   (status ``error``, as `analyze` reports it) and the monitor latches every statistic: the
+   model does not describe this machine, so later alarms would say nothing new. A later
+   unexplained alarm after a fault was found is counted (``unexplained``).
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ NEAR_S = 0.5  # crossings this soon after the first are reported with it (Findin
 LOOKBACK_S = 60.0
 BASELINE_S = 5.0  # isolate.BASELINE_S: healthy readings before the onset for the signal tests
 
-ARMED, ISOLATING, HOLD, LATCHED = "armed", "isolating", "hold", "latched"
+ARMED, ISOLATING, LATCHED = "armed", "isolating", "latched"
 
 
 class History:
@@ -118,7 +119,6 @@ class Monitor:
         self.gaps: list[tuple[float, float]] = []
         self.state = ARMED
         self.episode: Episode | None = None
-        self.rearm_at = 0
         self.repeats = 0
         self.findings: list[Finding] = []
         self.detections = 0
@@ -183,6 +183,7 @@ class Monitor:
         self.back_n = max(int(self.diag.rules.settings.pre_onset_s / self.dt), int(BASELINE_S / self.dt))
         self.last_processed_t = float(t[0]) - self.dt
         self.peak = {f"{n}:{k}": 0.0 for n in self.names for k in ("up", "down", "var")}
+        self.latched = np.zeros((len(self.names), 3), dtype=bool)
         return self._process(t, sig)
 
     def _process(self, t, sig) -> list[dict]:
@@ -193,19 +194,19 @@ class Monitor:
         bounds = sorted(set([0, len(t)] + holes.tolist()))
         for a, b in zip(bounds[:-1], bounds[1:]):
             if a in holes:
-                events.append(self._restart(float(t[a])))
+                events.append(self._restart(float(t[a - 1]) if a else self.last_processed_t, float(t[a])))
             for c in range(a, b, step):
                 d = min(b, c + step)
                 events += self._piece(t[c:d], {k: v[c:d] for k, v in sig.items()})
         self.last_processed_t = float(t[-1])
         return events
 
-    def _restart(self, t0: float) -> dict:
+    def _restart(self, t_before: float, t0: float) -> dict:
         """A time gap: the filter starts again from the next readings (module docstring)."""
-        self.gaps.append((self.last_processed_t, t0))
+        self.gaps.append((t_before, t0))
         self._restart_pending = True
         self.masker.restart(t0, after_gap=True)
-        return {"event": "gap", "t": t0, "actuator": self.actuator, "from_s": self.last_processed_t, "to_s": t0}
+        return {"event": "gap", "t": t0, "actuator": self.actuator, "from_s": t_before, "to_s": t0}
 
     def _piece(self, t, sig) -> list[dict]:
         from .pipeline import engine_arrays
@@ -265,12 +266,6 @@ class Monitor:
                 pos = end
                 if k0 + pos == self.episode.due:
                     events += self._isolate()
-            elif self.state == HOLD:
-                end = min(n, self.rearm_at - k0)
-                pos = end
-                if k0 + pos == self.rearm_at:
-                    self.cusum.rearm(self.rearm_at)
-                    self.state = ARMED
             else:  # LATCHED
                 break
         return events
@@ -294,18 +289,22 @@ class Monitor:
         first = rel(ep.first)
         prep = Prepared(block, self.dt, self.channels, {}, self.null)
         finding = self.diag._isolate(prep, self.stage.gen, zs, first, [rel(h) for h in ep.hits])
+        latch = np.zeros_like(self.latched)
+        for h in ep.hits + [ep.first]:
+            latch[self.names.index(h[0]), ("up", "down", "var").index(h[1])] = True
+        self.latched |= latch
         events = []
         if finding is None and not self.findings and self.error is None:
             self.error, _ = self.diag.mismatch_message(first, block.t, self.t_first, self.channels)
             self.state = LATCHED
             return [{"event": "mismatch", "t": float(block.t[first.alarm]), "actuator": self.actuator, "message": self.error}]
+        self._rearm(end)
         if finding is None:
             self.unexplained += 1
-            self._hold(end, repeat=True)
             return events
         key = (finding.cls, finding.component, finding.kind)
         if any((f.cls, f.component, f.kind) == key for f in self.findings):
-            self._hold(end, repeat=True)
+            self.repeats += 1
             return events
         if not self.findings and self.detections == 1:
             _, from_start = self.diag.mismatch_message(first, block.t, self.t_first, self.channels)
@@ -313,22 +312,16 @@ class Monitor:
                 finding.evidence.append("the residuals are out of range from the start of the log: a fault present before "
                                         "the log began, or a rig file that does not describe this machine")
         self.findings.append(finding)
-        self.repeats = 0
-        self._hold(end, repeat=False)
         events.append({"event": "alarm", "t": finding.detected_s, "actuator": self.actuator, "file": self.file,
                        **finding.to_json()})
         return events
 
-    def _hold(self, end: int, repeat: bool) -> None:
-        if repeat:
-            self.repeats += 1
-        wait = min(self.iso_n * (2 ** self.repeats - 1) if repeat else 0, self.cap)
-        self.rearm_at = end + wait
-        if wait == 0:
-            self.cusum.rearm(end)
-            self.state = ARMED
-        else:
-            self.state = HOLD
+    def _rearm(self, end: int) -> None:
+        if self.latched.all():
+            self.state = LATCHED
+            return
+        self.cusum.rearm(end, self.latched)
+        self.state = ARMED
 
     # -- the end ----------------------------------------------------------------------------
     def snapshot(self) -> dict:
@@ -340,11 +333,13 @@ class Monitor:
                 "gaps": len(self.gaps), "detections": self.detections}
 
     def close(self) -> ActuatorResult:
-        """Finish: isolate a pending alarm over its clipped window, and the actuator's result."""
+        """Finish: isolate a pending alarm over its clipped window, and the actuator's result.
+        The events this raises (a pending alarm's) are left in ``closing_events``."""
+        self.closing_events = []
         if not self.started and self._pending:
-            self._start(at_close=True)
+            self.closing_events += self._start(at_close=True)
         if self.started and self.state == ISOLATING:
-            self._isolate(at_close=True)
+            self.closing_events += self._isolate(at_close=True)
         n = self.n
         res = ActuatorResult(file=self.file, actuator=self.actuator, status="healthy", channels=self.channels,
                              duration_s=(self.t_end - self.t_first) if n else 0.0, samples=n,

@@ -177,11 +177,12 @@ class CusumStage:
         hits.sort(key=lambda d: (d[3], d[2]))
         return hits, peak, stats
 
-    def rearm(self, k: int) -> None:
-        """Restart every statistic at zero from sample k on (the latch rule, engine.monitor)."""
+    def rearm(self, k: int, latched: np.ndarray | None = None) -> None:
+        """Restart every statistic at zero from sample k on; ``latched`` (m, 3) ones never alarm
+        again (the latch rule, engine.monitor)."""
         self.g[:] = 0.0
         self.last_zero[:] = k - 1
-        self.fired[:] = False
+        self.fired[:] = False if latched is None else latched
 
 
 class Plausibility:
