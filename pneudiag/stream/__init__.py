@@ -1,0 +1,1 @@
+"""Live streams for `pneudiag watch`: sources, frame decoders, the session, the dashboard."""
