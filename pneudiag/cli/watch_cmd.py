@@ -10,15 +10,12 @@ Ctrl-C or on SIGTERM (exit 130); the summary and the ``--report`` are written in
 from __future__ import annotations
 
 import json
-import queue
 import signal
 import sys
-import time
 from io import StringIO
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 import typer
 
 from .. import atomic
@@ -27,6 +24,7 @@ from ..errors import EXIT_INTERRUPTED, UsageError
 from ..report import json_safe, render_html, render_json, render_markdown, render_text
 from .analyze_cmd import exit_code
 from .app import app, guarded
+from ..stream.runner import Runner
 from .common import console, err_console
 
 WATCH_FORMATS = ("text", "jsonl")
@@ -112,6 +110,8 @@ def watch_command(
     listen: bool = typer.Option(False, "--listen", help="tcp://: accept senders instead of connecting to one."),
     qos: int = typer.Option(0, "--qos", help="mqtt://: subscription and alarm QoS, 0 or 1."),
     publish_alarms: Optional[str] = typer.Option(None, "--publish-alarms", help="mqtt://: publish each alarm event to this topic."),
+    meta: Optional[list[str]] = typer.Option(None, "--meta", help="Metadata of a headerless source, KEY=VALUE "
+                                             "(e.g. valve_null_V=5.0, actuator=axis-1). Repeatable."),
 ) -> int:
     from ..stream.frames import parse_frame_option
     from ..stream.session import Session
@@ -128,12 +128,18 @@ def watch_command(
         raise UsageError("--publish-alarms needs an mqtt:// source (the alarms go back to its broker)")
     if listen and spec.kind != "tcp":
         raise UsageError("--listen is for tcp:// sources")
-    layout = parse_frame_option(frame) if frame else None
+    metadata = {}
+    for item in meta or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise UsageError(f"--meta {item}: use KEY=VALUE")
+        metadata[key.strip()] = value.strip()
+    layout = parse_frame_option(frame, metadata) if frame else None
     rigs = parse_rigs(rig)
     session = Session(rigs, load_rules(rules), source)
     sink = Sink()
     src = open_source(spec, sink, layout, listen=listen, bind=bind, qos=qos)
-    runner = _Runner(session, sink, src, fmt, stale_after, exit_after_idle, publish_alarms, qos)
+    runner = _CliRunner(session, sink, src, fmt, stale_after, exit_after_idle, publish_alarms, qos)
     old = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         interrupted = runner.run()
@@ -150,17 +156,13 @@ def watch_command(
     return EXIT_INTERRUPTED if interrupted else exit_code(results)
 
 
-class _Runner:
-    DRAIN = 2000  # queue items taken per micro-batch
+class _CliRunner(Runner):
+    """The loop with the command's output: jsonl lines, plain lines, or the live dashboard."""
 
     def __init__(self, session, sink, src, fmt, stale_after, exit_after_idle, publish_alarms, qos):
-        self.session, self.sink, self.src, self.fmt = session, sink, src, fmt
-        self.stale_after, self.exit_after_idle = stale_after, exit_after_idle
-        self.publish_alarms, self.qos = publish_alarms, qos
-        self.results = []
-        self.end_error = None
+        super().__init__(session, sink, src, stale_after, exit_after_idle)
+        self.fmt, self.publish_alarms, self.qos = fmt, publish_alarms, qos
         self.notes: list[str] = []
-        self.stale_said = False
         self.dashboard = None
         self.live = None
         if fmt == "text" and console.is_terminal:
@@ -171,7 +173,6 @@ class _Runner:
             self.dashboard = Dashboard(session.source, stale_after)
             self.live = Live(console=console, auto_refresh=False, transient=False)
 
-    # -- output ---------------------------------------------------------------------------------
     def emit(self, ev: dict) -> None:
         if self.publish_alarms and ev["event"] == "alarm":
             self.src.publish(self.publish_alarms, json.dumps(json_safe(ev)), self.qos)
@@ -194,105 +195,24 @@ class _Runner:
         else:
             err_console.print(f"pneudiag watch: {text}", markup=False, highlight=False, soft_wrap=True)
 
-    # -- the loop -------------------------------------------------------------------------------
-    def run(self) -> bool:
-        interrupted = False
-        self.src.start()
+    def started(self) -> None:
         if self.live is not None:
             self.live.start()
-        try:
-            self._loop()
-        except KeyboardInterrupt:
-            interrupted = True
-        finally:
-            self.src.stop.set()
-        try:
-            results, events = self.session.close()
-            for ev in events:
-                self.emit(ev)
-            self.results = results
-            self.session.count.dropped = self.sink.dropped
-            if self.fmt == "jsonl":
-                self.emit(self.session.summary(results, interrupted))
-            elif self.live is None:
-                from ..report.text import summary_line
 
-                console.print(summary_line(results), markup=False, highlight=False)
-        finally:
-            if self.live is not None:
-                self.live.update(self.dashboard.render(self.session, self.notes), refresh=True)
-                self.live.stop()
-        return interrupted
+    def tick(self) -> None:
+        if self.live is not None and self.dashboard.due():
+            self.live.update(self.dashboard.render(self.session, self.notes), refresh=True)
 
-    def _loop(self) -> None:
-        q = self.sink.q
-        c = self.session.count
-        while True:
-            try:
-                items = [q.get(timeout=0.1)]
-            except queue.Empty:
-                items = []
-            while items and len(items) < self.DRAIN:
-                try:
-                    items.append(q.get_nowait())
-                except queue.Empty:
-                    break
-            rows, arrivals = [], []
-            done = False
-            for kind, payload, at in items:
-                if kind == "rows":
-                    rows.append(payload)
-                    arrivals.append(at)
-                    continue
-                self._feed(rows, arrivals)
-                rows, arrivals = [], []
-                if kind == "header":
-                    self.session.set_layout(payload)
-                    for n in payload.notes:
-                        self.message(n)
-                elif kind == "malformed":
-                    msg, n = payload
-                    if c.malformed < 3:
-                        self.message(f"malformed input skipped: {msg}")
-                    self.session.malformed(msg, n)
-                elif kind == "info":
-                    self.message(payload)
-                elif kind == "end":
-                    if payload:
-                        self.end_error = payload
-                    done = True
-                    break
-            self._feed(rows, arrivals)
-            c.dropped = self.sink.dropped
-            now = time.monotonic()
-            idle = now - (c.last_arrival if c.last_arrival is not None else c.started)
-            if idle > self.stale_after and not self.stale_said:
-                self.stale_said = True
-                self._stale(idle)
-            if self.exit_after_idle is not None and idle > self.exit_after_idle:
-                done = True
-            if self.live is not None and self.dashboard.due():
-                self.live.update(self.dashboard.render(self.session, self.notes), refresh=True)
-            if done:
-                return
-
-    def _feed(self, rows, arrivals) -> None:
-        if not rows:
-            return
-        if self.session.layout is None:
-            self.session.malformed("rows before the header", sum(len(r) for r in rows))
-            return
-        self.session.count.last_arrival = arrivals[-1]
-        self.stale_said = False
-        block = rows[0] if len(rows) == 1 else np.concatenate(rows)
-        for ev in self.session.feed(block, arrivals):
-            self.emit(ev)
-
-    def _stale(self, idle: float) -> None:
-        ev = {"event": "stale", "t": None, "seconds_without_data": round(idle, 1)}
+    def finished(self, results, interrupted: bool) -> None:
         if self.fmt == "jsonl":
-            self.emit(ev)
-        self.message(f"stale stream: no data for {idle:.0f} s")
+            self.emit(self.session.summary(results, interrupted))
+        elif self.live is None:
+            from ..report.text import summary_line
+
+            console.print(summary_line(results), markup=False, highlight=False)
+        if self.live is not None:
+            self.live.update(self.dashboard.render(self.session, self.notes), refresh=True)
+            self.live.stop()
 
 
 def _event_line(ev: dict) -> str | None:

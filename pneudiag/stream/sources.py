@@ -193,8 +193,10 @@ class Source(threading.Thread):
 
 
 class StdinSource(Source):
+    fd: int | None = None  # standard input unless set (tests feed a pipe)
+
     def serve(self) -> None:
-        fd = sys.stdin.fileno()
+        fd = sys.stdin.fileno() if self.fd is None else self.fd
         text = CsvText(self.sink, "stdin", self.layout)
         while not self.stop.is_set():
             data = os.read(fd, 1 << 16)
