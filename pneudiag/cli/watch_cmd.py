@@ -105,7 +105,7 @@ def watch_command(
                                           "(.json, .md, .html, else text), atomically.", dir_okay=False),
     stale_after: float = typer.Option(5.0, "--stale-after", help="Warn when no data came for this many seconds."),
     exit_after_idle: Optional[float] = typer.Option(None, "--exit-after-idle",
-                                                    help="End the stream after this many seconds without data."),
+                                                    help="End the stream when no data came for this many seconds after the first."),
     bind: Optional[str] = typer.Option(None, "--bind", help="Address listeners bind to (default 127.0.0.1)."),
     listen: bool = typer.Option(False, "--listen", help="tcp://: accept senders instead of connecting to one."),
     qos: int = typer.Option(0, "--qos", help="mqtt://: subscription and alarm QoS, 0 or 1."),

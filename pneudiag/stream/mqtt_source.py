@@ -30,6 +30,7 @@ class MqttSource(Source):
         self.client.on_message = self._on_message
         self.client.reconnect_delay_set(min_delay=1, max_delay=8)
         self.connected_once = False
+        self._published = []
 
     def _on_connect(self, client, userdata, flags, reason_code, properties):
         if reason_code.is_failure:
@@ -57,14 +58,19 @@ class MqttSource(Source):
         self.sink.rows(rows)
 
     def publish(self, topic: str, payload: str, qos: int) -> None:
-        self.client.publish(topic, payload, qos=qos)
+        self._published.append(self.client.publish(topic, payload, qos=qos))
 
     def serve(self) -> None:
         self.sink.header(self.layout)
         self.client.connect_async(self.spec.host, self.spec.port, keepalive=10)
         self.client.loop_start()
-        try:
-            self.stop.wait()
-        finally:
-            self.client.disconnect()
-            self.client.loop_stop()
+
+    def close(self) -> None:
+        """After the last event: let the alarms published go out (a few seconds at most), then leave."""
+        for info in self._published:
+            try:
+                info.wait_for_publish(timeout=5.0)
+            except (RuntimeError, ValueError):
+                pass
+        self.client.disconnect()
+        self.client.loop_stop()

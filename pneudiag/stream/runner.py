@@ -58,6 +58,7 @@ class Runner:
         self.results = results
         self.session.count.dropped = self.sink.dropped
         self.finished(results, interrupted)
+        self.src.close()
         return interrupted
 
     def _loop(self) -> None:
@@ -105,7 +106,7 @@ class Runner:
                 self.stale_said = True
                 self.emit({"event": "stale", "t": None, "seconds_without_data": round(idle, 1)})
                 self.message(f"stale stream: no data for {idle:.0f} s")
-            if self.exit_after_idle is not None and idle > self.exit_after_idle:
+            if self.exit_after_idle is not None and c.last_arrival is not None and idle > self.exit_after_idle:
                 done = True
             self.tick()
             if done:

@@ -185,6 +185,9 @@ class Source(threading.Thread):
         self.spec, self.sink, self.layout = spec, sink, layout
         self.stop = threading.Event()
 
+    def close(self) -> None:
+        """After the stream's last event (the loop has ended)."""
+
     def run(self) -> None:
         try:
             self.serve()
