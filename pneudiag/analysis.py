@@ -5,7 +5,7 @@ The library side of `pneudiag analyze`; the CLI only loops, shows progress and r
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,15 +43,47 @@ class Analyzer:
     def __post_init__(self):
         self.diagnoser = Diagnoser(self.rig, self.rules, keep_traces=self.keep_traces)
 
-    def analyze_file(self, path: Path) -> list[ActuatorResult]:
-        """Every actuator of one file; a file that cannot be read gives one error result."""
+    def analyze_file(self, path: Path, progress: Callable[[int, int], None] | None = None) -> list[ActuatorResult]:
+        """Every actuator of one file; a file that cannot be read gives one error result.
+        A large CSV or Parquet file is read in chunks (io.stream_read); ``progress(done, total)``
+        is then called after each."""
+        from .io.stream_read import streamable
+
         try:
+            if streamable(Path(path), self.read_options):
+                return self._analyze_chunked(Path(path), progress)
             log = read_log(path, self.read_options)
         except PneudiagError as exc:
             return [error_result(str(path), str(exc).removeprefix(f"{path}: "))]
         except OSError as exc:
             return [error_result(str(path), f"cannot read: {exc.strerror or exc}")]
         return list(self.analyze_log(log, str(path)))
+
+    def _analyze_chunked(self, path: Path, progress) -> list[ActuatorResult]:
+        """The streaming engine over the file's chunks: memory bounded whatever the log's length."""
+        from .engine.monitor import Monitor
+        from .io.stream_read import STREAM_MIN_BYTES, open_chunked
+
+        cl = open_chunked(path, self.read_options)
+        null = cl.metadata.get("valve_null_V")
+        monitors = {name: Monitor(self.diagnoser, name, channels, file=str(path), metadata=cl.metadata,
+                                  null_v=float(null) if null not in (None, "") else None)
+                    for name, channels in cl.actuators.items()}
+        for t, per, done in cl.chunks():
+            for name, mon in monitors.items():
+                mon.push(t, per.get(name, {}))
+            if progress:
+                progress(done, cl.total_bytes)
+        out = []
+        for name, mon in monitors.items():
+            res = mon.close()
+            if res.samples < 20:
+                out.append(error_result(str(path), f"too short to analyse ({res.samples} samples)", name))
+                continue
+            res.notes += cl.notes + [f"read in chunks (a log over {STREAM_MIN_BYTES >> 20} MiB): not checked for a "
+                                     "leak test, and time gaps restart the filter"]
+            out.append(res)
+        return out
 
     def analyze_log(self, log: Log, file: str) -> Iterator[ActuatorResult]:
         for act in log.actuators.values():

@@ -77,11 +77,17 @@ def analyze_command(
                         leak_limit, keep_traces=(fmt == "html" and not no_figures))
     results = []
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=err_console, transient=True, disable=not err_console.is_terminal or len(files) < 2) as bar:
-        task = bar.add_task("analysing", total=len(files))
+                  console=err_console, transient=True, disable=not err_console.is_terminal) as bar:
+        task = bar.add_task("analysing", total=len(files), visible=len(files) > 1)
+        inside = bar.add_task("", total=1, visible=False)  # a large file read in chunks: its own bar
+
+        def progress(done: int, total: int) -> None:
+            bar.update(inside, completed=done, total=total, visible=True)
+
         for path in files:
             bar.update(task, description=f"analysing {path.name}")
-            results += analyzer.analyze_file(path)
+            bar.update(inside, description=f"  {path.name}", completed=0, visible=False)
+            results += analyzer.analyze_file(path, progress)
             bar.advance(task)
     for r in results:
         if r.status == "error":
