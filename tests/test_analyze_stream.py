@@ -48,4 +48,4 @@ def test_time_going_back_in_a_later_chunk_is_an_error_with_its_line(analyzer, mo
     monkeypatch.setattr(sr, "STREAM_MIN_BYTES", 0)
     monkeypatch.setattr(sr, "CSV_BLOCK_BYTES", 1 << 12)
     (res,) = analyzer.analyze_file(path)
-    assert res.status == "error" and "time not strictly increasing" in res.error and "line 4002" in res.error
+    assert res.status == "error" and "time not strictly increasing" in res.error and "line 4003" in res.error  # line 1 metadata, 2 header, row k at k + 3
