@@ -125,7 +125,6 @@ class Monitor:
         self.unexplained = 0
         self.error: str | None = None
         self.isolated = False
-        self.peak: dict[str, float] = {}
         self._traces: list = []
 
     # -- input ------------------------------------------------------------------------------
@@ -134,10 +133,12 @@ class Monitor:
         t = np.asarray(t, dtype=float)
         if not len(t):
             return []
-        keep = np.isfinite(t)
-        run = np.maximum.accumulate(np.concatenate([[self.t_last], np.where(keep, t, -np.inf)]))
-        keep &= t > run[:-1]
-        if not keep.all():
+        in_order = t[0] > self.t_last and (len(t) == 1 or bool((t[1:] > t[:-1]).all()))  # NaN compares False
+        if not in_order:
+            keep = np.isfinite(t)
+            run = np.maximum.accumulate(np.concatenate([[self.t_last], np.where(keep, t, -np.inf)]))
+            keep &= t > run[:-1]
+        if not in_order and not keep.all():
             self.out_of_order += int((~keep).sum())
             t = t[keep]
             signals = {k: np.asarray(v, dtype=float)[keep] for k, v in signals.items()}
@@ -182,7 +183,7 @@ class Monitor:
         self.near_n = int(NEAR_S / self.dt)
         self.back_n = max(int(self.diag.rules.settings.pre_onset_s / self.dt), int(BASELINE_S / self.dt))
         self.last_processed_t = float(t[0]) - self.dt
-        self.peak = {f"{n}:{k}": 0.0 for n in self.names for k in ("up", "down", "var")}
+        self._peak = np.zeros((len(self.names), 3))  # g / h since the last snapshot
         self.latched = np.zeros((len(self.names), 3), dtype=bool)
         return self._process(t, sig)
 
@@ -190,8 +191,11 @@ class Monitor:
         events = []
         step = max(1, self.cap // 4)  # the ring buffer always holds what an isolation looks back into
         # Split at time gaps, then into pieces the ring buffer holds.
-        holes = np.flatnonzero(np.diff(np.concatenate([[self.last_processed_t], t])) > GAP_FACTOR * self.dt)
-        bounds = sorted(set([0, len(t)] + holes.tolist()))
+        if len(t) == 1:
+            holes = [0] if t[0] - self.last_processed_t > GAP_FACTOR * self.dt else []
+        else:
+            holes = np.flatnonzero(np.diff(np.concatenate([[self.last_processed_t], t])) > GAP_FACTOR * self.dt).tolist()
+        bounds = sorted(set([0, len(t)] + holes))
         for a, b in zip(bounds[:-1], bounds[1:]):
             if a in holes:
                 events.append(self._restart(float(t[a - 1]) if a else self.last_processed_t, float(t[a])))
@@ -230,10 +234,7 @@ class Monitor:
     # -- detection and the latch rule ------------------------------------------------------
     def _cusum(self, x, mask, a, pos, end):
         hits, peak, stats = self.cusum.push(x[pos:end], mask[pos:end], a, keep=self.keep_traces)
-        for (j, i), r in np.ndenumerate(peak):
-            key = f"{self.names[j]}:{('up', 'down', 'var')[i]}"
-            if r > self.peak[key]:
-                self.peak[key] = float(r)
+        np.maximum(self._peak, peak, out=self._peak)
         if self.keep_traces:
             self._traces.append([a, None, None, None, None, stats])
         return hits
@@ -326,7 +327,11 @@ class Monitor:
     # -- the end ----------------------------------------------------------------------------
     def snapshot(self) -> dict:
         """What a dashboard shows; the peak ratios are those since the last snapshot."""
-        peak, self.peak = self.peak, {k: 0.0 for k in self.peak}
+        peak = {}
+        if self.started:
+            peak = {f"{n}:{k}": float(self._peak[j, i]) for j, n in enumerate(self.names)
+                    for i, k in enumerate(("up", "down", "var"))}
+            self._peak[:] = 0.0
         f = self.findings[-1] if self.findings else None
         return {"actuator": self.actuator, "state": self.state, "samples": self.n, "t": self.t_last,
                 "finding": f, "error": self.error, "peak": peak, "out_of_order": self.out_of_order,

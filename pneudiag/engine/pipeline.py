@@ -136,11 +136,16 @@ class Diagnoser:
     def normalise(self, gen: KalmanResidual, innov: np.ndarray, svar: np.ndarray) -> np.ndarray:
         """Normalised residuals (n, m) from a chunk of raw innovations and their variances."""
         raw = (innov / np.sqrt(svar))[:, gen.used]
-        x = np.empty_like(raw)
-        for j, name in enumerate(gen.residual_names):
-            norm = self.calibration.norm(name)
-            x[:, j] = (raw[:, j] - norm.mean) / norm.std
-        return x
+        mean, std = self._norm_arrays(tuple(gen.residual_names))
+        return (raw - mean) / std
+
+    def _norm_arrays(self, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Each residual's healthy mean and standard deviation (calibration), as arrays; cached."""
+        cache = self.__dict__.setdefault("_norm_cache", {})
+        if names not in cache:
+            cache[names] = (np.array([self.calibration.norm(n).mean for n in names]),
+                            np.array([self.calibration.norm(n).std for n in names]))
+        return cache[names]
 
     def residual_stage(self, dt: float, present) -> ResidualStage:
         """The residuals as a stage fed chunk by chunk (engine.stages); `residuals` is one chunk of it."""

@@ -188,6 +188,8 @@ class CusumStage:
 class Plausibility:
     """Running counts for pipeline.plausibility_notes: readings no healthy rig gives."""
 
+    CHANNELS = ("pressure_p", "pressure_n", "supply_pressure", "position")
+
     def __init__(self):
         self.n: dict[str, int] = {}
         self.low: dict[str, int] = {}
@@ -195,15 +197,19 @@ class Plausibility:
         self.min: dict[str, float] = {}
 
     def push(self, signals: dict[str, np.ndarray], p_atm: float) -> None:
-        for ch in ("pressure_p", "pressure_n", "supply_pressure", "position"):
-            if ch not in signals:
-                continue
-            v = signals[ch]
-            v = v[np.isfinite(v)]
-            if not len(v):
-                self.n.setdefault(ch, 0)
-                continue
-            self.n[ch] = self.n.get(ch, 0) + len(v)
-            self.low[ch] = self.low.get(ch, 0) + int((v < 0.5 * p_atm).sum())
-            self.max[ch] = max(self.max.get(ch, -np.inf), float(v.max()))
-            self.min[ch] = min(self.min.get(ch, np.inf), float(v.min()))
+        chans = [ch for ch in self.CHANNELS if ch in signals]
+        if not chans:
+            return
+        v = np.column_stack([signals[ch] for ch in chans])
+        fin = np.isfinite(v)
+        n = fin.sum(axis=0)
+        with np.errstate(invalid="ignore"):
+            low = (v < 0.5 * p_atm).sum(axis=0)  # NaN compares False
+        hi = np.where(fin, v, -np.inf).max(axis=0)
+        lo = np.where(fin, v, np.inf).min(axis=0)
+        for j, ch in enumerate(chans):
+            self.n[ch] = self.n.get(ch, 0) + int(n[j])
+            if n[j]:
+                self.low[ch] = self.low.get(ch, 0) + int(low[j])
+                self.max[ch] = max(self.max.get(ch, -np.inf), float(hi[j]))
+                self.min[ch] = min(self.min.get(ch, np.inf), float(lo[j]))
