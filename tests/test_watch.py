@@ -112,6 +112,7 @@ def test_every_sample_log_as_udp_frames_raises_the_alarms_analyze_reports(analyz
         sink = Sink()
         src = UdpSource(SourceSpec("udp", f"udp://127.0.0.1:{port}", "127.0.0.1", port), sink, layout)
         session = _session()
+        session.warm_up()
 
         def send():
             time.sleep(0.3)

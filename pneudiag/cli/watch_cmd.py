@@ -137,6 +137,7 @@ def watch_command(
     layout = parse_frame_option(frame, metadata) if frame else None
     rigs = parse_rigs(rig)
     session = Session(rigs, load_rules(rules), source)
+    session.warm_up()
     sink = Sink()
     src = open_source(spec, sink, layout, listen=listen, bind=bind, qos=qos)
     runner = _CliRunner(session, sink, src, fmt, stale_after, exit_after_idle, publish_alarms, qos)

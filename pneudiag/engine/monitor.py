@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..logdata import ActuatorLog
 from .generator import Block
 from .lpv import SENSORS
 from .result import ActuatorResult, Finding, Traces
@@ -394,5 +393,16 @@ class Monitor:
         return Traces(t, sig, {nm: x[:, j] for j, nm in enumerate(self.names)}, stats, thresholds, mask)
 
 
-def monitor_log(diagnoser, act: ActuatorLog, **kw) -> Monitor:
-    return Monitor(diagnoser, act.name, act.channels, **kw)
+def warm_up(diagnoser) -> None:
+    """Load the compiled kernels (numba's cache) before a stream starts, so that the first
+    samples of a live source are not held up (a UDP socket would drop them meanwhile)."""
+    model = diagnoser.model
+    n = int(2 * WARMUP_S / 1e-3)
+    t = np.arange(n) * 1e-3
+    p = model.equilibrium_pressures()
+    sig = {"valve_cmd": np.full(n, model.null_v), "position": np.full(n, model.stroke / 2),
+           "pressure_p": np.full(n, p[0]), "pressure_n": np.full(n, p[1]), "acceleration": np.zeros(n)}
+    m = Monitor(diagnoser, "warm-up", list(sig))
+    m.push(t[:10], {k: v[:10] for k, v in sig.items()})
+    m.push(t[10:], {k: v[10:] for k, v in sig.items()})
+    m.close()

@@ -42,6 +42,16 @@ class Session:
         self.count = Counters()
         self.keep_traces = keep_traces
         self._diagnosers: dict[int, Diagnoser] = {}
+        for rig in rigs.values():
+            if id(rig) not in self._diagnosers:
+                self._diagnosers[id(rig)] = Diagnoser(rig, rules, keep_traces=keep_traces)
+
+    def warm_up(self) -> None:
+        """Load the compiled kernels before the source starts (engine.monitor.warm_up)."""
+        from ..engine.monitor import warm_up
+
+        warm_up(next(iter(self._diagnosers.values())))
+        self.count.started = time.monotonic()  # a stale stream is counted from here
 
     def rig_for(self, actuator: str) -> Rig:
         return self.rigs.get(actuator) or self.rigs.get(None) or Rig()
