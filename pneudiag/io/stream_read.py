@@ -24,7 +24,7 @@ from pneudiag.errors import LogError
 from pneudiag.io.mapping import ColumnSpec, SourceColumns, resolve_columns
 from pneudiag.io.read import ReadOptions, default_actuator
 
-STREAM_MIN_BYTES = 64 << 20  # smaller logs are read whole
+STREAM_MIN_BYTES = 16 << 20  # smaller logs (about 250 000 samples of five channels) are read whole
 CSV_BLOCK_BYTES = 4 << 20
 PARQUET_BATCH_ROWS = 131_072
 
