@@ -21,7 +21,7 @@ from pneudiag.analysis import Analyzer, expand_inputs
 from pneudiag.engine.rules import load_rules
 from pneudiag.io import read_log
 from pneudiag.model.params import Rig
-from pneudiag.stream.frames import Layout, parse_frame_option
+from pneudiag.stream.frames import parse_frame_option
 from pneudiag.stream.runner import Collecting
 from pneudiag.stream.session import Session
 from pneudiag.stream.sources import FileSource, Sink, SourceSpec, StdinSource, TcpSource, UdpSource

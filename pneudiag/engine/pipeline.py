@@ -25,7 +25,7 @@ from .bank import ObserverBank
 from .kalman import KalmanResidual
 from .parity import ParityResidual
 from .lpv import SENSORS
-from .result import ActuatorResult, Alternative, Finding, Traces
+from .result import ActuatorResult, Alternative, Finding
 from .rules import Rules
 from .stages import (END_STOP_DILATE_S, END_STOP_MARGIN_M, MAX_PISTON_SPEED_M_PER_S, WARMUP_S, CausalMask,  # noqa: F401
                      CusumStage, Plausibility, ResidualStage)
