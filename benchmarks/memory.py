@@ -86,7 +86,8 @@ def main() -> None:
               f"load {os.getloadavg()[0]:.1f}")
         for n in sorted(a.samples):  # ru_maxrss of the children is a running maximum: smallest first
             path = folder / f"healthy_{n}.csv"
-            write_csv(path, n)
+            if not path.exists():  # --keep: a CSV written by an earlier run is used again
+                write_csv(path, n)
             size = path.stat().st_size
             r = run(path)
             print(f"| {n:,} samples | {size / 1e9:.2f} GB | peak RSS {r['peak_rss_mb']:.0f} MB | {r['wall_s']:.1f} s | "

@@ -48,6 +48,7 @@ from .stages import WARMUP_S
 GAP_FACTOR = 1.5  # as io.read's default: an interval this many dt long skipped at least one sample
 NEAR_S = 0.5  # crossings this soon after the first are reported with it (Finding.residuals)
 LOOKBACK_S = 60.0
+MAX_GAPS_KEPT = 100
 BASELINE_S = 5.0  # isolate.BASELINE_S: healthy readings before the onset for the signal tests
 
 ARMED, ISOLATING, LATCHED = "armed", "isolating", "latched"
@@ -115,7 +116,8 @@ class Monitor:
         self.t_first: float | None = None
         self.t_last = -np.inf
         self.out_of_order = 0
-        self.gaps: list[tuple[float, float]] = []
+        self.gaps: list[tuple[float, float]] = []  # the first MAX_GAPS_KEPT
+        self.n_gaps = 0
         self.state = ARMED
         self.episode: Episode | None = None
         self.repeats = 0
@@ -206,7 +208,9 @@ class Monitor:
 
     def _restart(self, t_before: float, t0: float) -> dict:
         """A time gap: the filter starts again from the next readings (module docstring)."""
-        self.gaps.append((t_before, t0))
+        self.n_gaps += 1
+        if len(self.gaps) < MAX_GAPS_KEPT:  # bounded over days of streaming
+            self.gaps.append((t_before, t0))
         self._restart_pending = True
         self.masker.restart(t0, after_gap=True)
         return {"event": "gap", "t": t0, "actuator": self.actuator, "from_s": t_before, "to_s": t0}
@@ -334,7 +338,7 @@ class Monitor:
         f = self.findings[-1] if self.findings else None
         return {"actuator": self.actuator, "state": self.state, "samples": self.n, "t": self.t_last,
                 "finding": f, "error": self.error, "peak": peak, "out_of_order": self.out_of_order,
-                "gaps": len(self.gaps), "detections": self.detections}
+                "gaps": self.n_gaps, "detections": self.detections}
 
     def close(self) -> ActuatorResult:
         """Finish: isolate a pending alarm over its clipped window, and the actuator's result.
@@ -361,7 +365,7 @@ class Monitor:
         if self.out_of_order:
             res.notes.append(f"{self.out_of_order} samples dropped: their time was not after the sample before")
         if self.gaps:
-            res.notes.append(f"the filter restarted after {len(self.gaps)} time gap(s), the first at "
+            res.notes.append(f"the filter restarted after {self.n_gaps} time gap(s), the first at "
                              f"{self.gaps[0][0]:.3f}-{self.gaps[0][1]:.3f} s")
         if self.started:
             res.generators = [self.stage.gen.name]

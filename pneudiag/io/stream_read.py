@@ -25,7 +25,7 @@ from pneudiag.io.mapping import ColumnSpec, SourceColumns, resolve_columns
 from pneudiag.io.read import ReadOptions, default_actuator
 
 STREAM_MIN_BYTES = 16 << 20  # smaller logs (about 250 000 samples of five channels) are read whole
-CSV_BLOCK_BYTES = 4 << 20
+CSV_BLOCK_BYTES = 1 << 20
 PARQUET_BATCH_ROWS = 131_072
 
 
@@ -83,6 +83,7 @@ class ChunkedLog:
 
         wanted = sorted({s.index for s in self.specs})
         names = [f"c{i}" for i in range(len(self._labels))]
+        pool = pa.default_memory_pool()
         f = open(self.path, "rb")
         try:
             f.seek(self._head_end)
@@ -100,8 +101,10 @@ class ChunkedLog:
                     return
                 except pa.ArrowInvalid as exc:
                     raise LogError(self.path, None, f"not a number or a ragged row: {str(exc).splitlines()[0]}") from None
-                cols = {i: batch.column(names[i]).to_numpy(zero_copy_only=False) for i in wanted}
-                yield {i: np.asarray(c, dtype=float) for i, c in cols.items()}, f.tell()
+                cols = {i: np.array(batch.column(names[i]).to_numpy(zero_copy_only=False), dtype=float) for i in wanted}
+                del batch
+                pool.release_unused()  # arrow's allocator keeps freed blocks: hand them back, so memory stays flat
+                yield cols, f.tell()
         finally:
             f.close()
 

@@ -14,6 +14,9 @@ import time
 import numpy as np
 
 
+BEHIND_S = 1.0  # a batch that waited longer than this: processing is behind the stream
+
+
 class Runner:
     DRAIN = 2000  # queue items taken per micro-batch at most
 
@@ -23,6 +26,7 @@ class Runner:
         self.results = []
         self.end_error = None
         self.stale_said = False
+        self.behind_said = False
 
     # -- what subclasses override ---------------------------------------------------------------
     def emit(self, ev: dict) -> None:
@@ -123,6 +127,14 @@ class Runner:
         block = rows[0] if len(rows) == 1 else np.concatenate(rows)
         for ev in self.session.feed(block, arrivals):
             self.emit(ev)
+        lag, c = self.session.count.lag_s, self.session.count
+        if lag > BEHIND_S and not self.behind_said:
+            self.behind_said = True
+            self.emit({"event": "behind", "t": None, "lag_s": round(lag, 3), "dropped": self.sink.dropped})
+            self.message(f"processing is {lag:.1f} s behind the stream ({self.sink.dropped} samples dropped so far)")
+        elif lag < BEHIND_S / 2 and self.behind_said:
+            self.behind_said = False
+            self.message(f"caught up with the stream (dropped {self.sink.dropped} samples; {c.rows:,} processed)")
 
 
 class Collecting(Runner):

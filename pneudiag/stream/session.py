@@ -119,6 +119,6 @@ class Session:
         return {"event": "summary", "source": self.source, "interrupted": interrupted,
                 "samples": c.rows, "malformed": c.malformed, "dropped": c.dropped,
                 "out_of_order": sum(m.out_of_order for m in self.monitors.values()),
-                "gaps": sum(len(m.gaps) for m in self.monitors.values()),
+                "gaps": sum(m.n_gaps for m in self.monitors.values()),
                 "latency_ms": self.latency_ms(),
                 "results": [r.to_json() for r in results]}
