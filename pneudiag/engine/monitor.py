@@ -127,6 +127,7 @@ class Monitor:
         self.error: str | None = None
         self.isolated = False
         self._traces: list = []
+        self.notes: list[str] = []
 
     # -- input ------------------------------------------------------------------------------
     def push(self, t, signals: dict) -> list[dict]:
@@ -292,7 +293,15 @@ class Monitor:
         rel = lambda h: Detection(h[0], h[1], max(h[2] - lo, 0), h[3] - lo)  # noqa: E731
         first = rel(ep.first)
         prep = Prepared(block, self.dt, self.channels, {}, self.null)
-        finding = self.diag._isolate(prep, self.stage.gen, zs, first, [rel(h) for h in ep.hits])
+        if len(block.t) - first.onset < 2:  # the stream ended right at the onset: nothing to fit yet
+            finding = None
+        else:
+            try:
+                finding = self.diag._isolate(prep, self.stage.gen, zs, first, [rel(h) for h in ep.hits])
+            except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+                # A degenerate window (a few samples, all masked) must not stop a stream that runs for days.
+                self.notes.append(f"the alarm at t = {float(block.t[first.alarm]):.3f} s could not be isolated: {exc}")
+                finding = None
         latch = np.zeros_like(self.latched)
         for h in ep.hits + [ep.first]:
             latch[self.names.index(h[0]), ("up", "down", "var").index(h[1])] = True
@@ -362,6 +371,7 @@ class Monitor:
         if not self.diag.calibration.calibrated:
             res.notes.append("thresholds are not calibrated for this rig: run `pneudiag fit` on healthy logs "
                              "(defaults are conservative and may miss small faults)")
+        res.notes += self.notes
         if self.out_of_order:
             res.notes.append(f"{self.out_of_order} samples dropped: their time was not after the sample before")
         if self.gaps:
