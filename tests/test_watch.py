@@ -279,3 +279,25 @@ def test_cli_signal_writes_summary_and_report_and_exits_130(tmp_path, sig):
     summary = json.loads(out.decode().splitlines()[-1])
     assert summary["event"] == "summary" and summary["interrupted"] is True and summary["samples"] == 2000
     assert report.read_text().startswith("# pneudiag report")
+
+
+def test_the_dashboard_shows_each_actuators_state_rate_and_a_stale_warning():
+    from io import StringIO
+
+    from rich.console import Console
+
+    from pneudiag.stream.dashboard import MAX_REFRESH_HZ, Dashboard
+
+    session = _session("udp://127.0.0.1:9")
+    session.set_layout(parse_frame_option("time[s],axis-1.position[mm],axis-2.position[mm]"))
+    t = np.arange(2000) * 1e-3
+    session.feed(np.column_stack([t, 100 + t, 50 + t]), [time.monotonic()])
+    session.count.last_arrival = time.monotonic() - 10.0  # nothing for 10 s
+    dash = Dashboard(session.source, stale_after=5.0)
+    buf = StringIO()
+    Console(file=buf, width=160, force_terminal=False).print(dash.render(session, ["a note"]))
+    out = buf.getvalue()
+    assert "axis-1" in out and "axis-2" in out and "healthy" in out
+    assert "STALE: no data for 10 s" in out and "samples 2,000" in out and "a note" in out
+    assert dash.due() and not dash.due()  # at most MAX_REFRESH_HZ frames a second
+    assert MAX_REFRESH_HZ <= 10
