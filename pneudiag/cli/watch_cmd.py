@@ -87,10 +87,10 @@ def _on_sigterm(signum, frame):
         "Examples:\n\n"
         "  pneudiag simulate -o run.csv && pneudiag watch < run.csv --format jsonl\n\n"
         "  pneudiag watch file:/var/log/rig/axis1.csv --rig rig.toml\n\n"
-        "  pneudiag watch udp://127.0.0.1:9000 --frame \"time[s],valve_cmd[V],position[m],pressure_p[Pa],"
-        "pressure_n[Pa],acceleration[m/s^2]\"\n\n"
+        "  pneudiag watch udp://127.0.0.1:9000 --frame \"time\\[s],valve_cmd\\[V],position\\[m],pressure_p\\[Pa],"
+        "pressure_n\\[Pa],acceleration\\[m/s^2]\"\n\n"
         "  pneudiag watch tcp://127.0.0.1:9100 --listen --report watch.json\n\n"
-        "  pneudiag watch mqtt://127.0.0.1:1883/rig/samples --frame \"time[s],position[m]\" --publish-alarms rig/alarms"
+        "  pneudiag watch mqtt://127.0.0.1:1883/rig/samples --frame \"time\\[s],position\\[m]\" --publish-alarms rig/alarms"
     ),
 )
 @guarded
@@ -100,7 +100,7 @@ def watch_command(
     rules: Optional[Path] = typer.Option(None, "--rules", help="Fault signature rules (TOML).", dir_okay=False),
     fmt: str = typer.Option("text", "--format", help="text (a live dashboard on a terminal) or jsonl."),
     frame: Optional[str] = typer.Option(None, "--frame", help="Layout of headerless sources: header cells, e.g. "
-                                        "\"time[s],axis-1.position[m],...\"."),
+                                        "\"time\\[s],axis-1.position\\[m],...\"."),
     report: Optional[Path] = typer.Option(None, "--report", help="Write the analyze-style report here at the end "
                                           "(.json, .md, .html, else text), atomically.", dir_okay=False),
     stale_after: float = typer.Option(5.0, "--stale-after", help="Warn when no data came for this many seconds."),

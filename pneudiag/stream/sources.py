@@ -368,6 +368,8 @@ def open_source(spec: SourceSpec, sink: Sink, layout: Layout | None, *, listen: 
     if spec.kind == "udp" or (spec.kind == "tcp" and listen):
         spec.host = _listen_host(spec, bind)
     if spec.kind == "udp":
+        if layout is None:
+            raise UsageError("udp:// carries no header: declare the frame with --frame \"time[s],position[m],...\"")
         return UdpSource(spec, sink, layout)
     if spec.kind == "tcp":
         return TcpSource(spec, sink, layout, listen=listen)
