@@ -5,8 +5,8 @@ The library side of `pneudiag analyze`; the CLI only loops, shows progress and r
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
 import traceback
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -55,9 +55,15 @@ class Analyzer:
     def __post_init__(self):
         self.diagnoser = Diagnoser(self.rig, self.rules, keep_traces=self.keep_traces)
 
-    def analyze_file(self, path: Path) -> list[ActuatorResult]:
-        """Every actuator of one file; a file that cannot be read gives one error result."""
+    def analyze_file(self, path: Path, progress: Callable[[int, int], None] | None = None) -> list[ActuatorResult]:
+        """Every actuator of one file; a file that cannot be read gives one error result.
+        A large CSV or Parquet file is read in chunks (io.stream_read); ``progress(done, total)``
+        is then called after each."""
+        from .io.stream_read import streamable
+
         try:
+            if streamable(Path(path), self.read_options):
+                return self._analyze_chunked(Path(path), progress)
             log = read_log(path, self.read_options)
         except PneudiagError as exc:
             return [error_result(str(path), str(exc).removeprefix(f"{path}: "))]
@@ -66,6 +72,45 @@ class Analyzer:
         except Exception as exc:  # a reader bug must not stop the batch either
             return [internal_error_result(str(path), None, exc, self.debug)]
         return list(self.analyze_log(log, str(path)))
+
+    def _analyze_chunked(self, path: Path, progress) -> list[ActuatorResult]:
+        """The streaming engine over the file's chunks: memory bounded whatever the log's length."""
+        from .engine.monitor import Monitor
+        from .io.stream_read import STREAM_MIN_BYTES, open_chunked
+
+        cl = open_chunked(path, self.read_options)
+        null = cl.metadata.get("valve_null_V")
+        monitors = {name: Monitor(self.diagnoser, name, channels, file=str(path), metadata=cl.metadata,
+                                  null_v=float(null) if null not in (None, "") else None)
+                    for name, channels in cl.actuators.items()}
+        failed: dict[str, ActuatorResult] = {}  # an internal error stops that actuator only
+        for t, per, done in cl.chunks():
+            for name, mon in monitors.items():
+                if name in failed:
+                    continue
+                try:
+                    mon.push(t, per.get(name, {}))
+                except Exception as exc:
+                    failed[name] = internal_error_result(str(path), name, exc, self.debug)
+            if progress:
+                progress(done, cl.total_bytes)
+        out = []
+        for name, mon in monitors.items():
+            if name in failed:
+                out.append(failed[name])
+                continue
+            try:
+                res = mon.close()
+            except Exception as exc:
+                out.append(internal_error_result(str(path), name, exc, self.debug))
+                continue
+            if res.samples < 20:
+                out.append(error_result(str(path), f"too short to analyse ({res.samples} samples)", name))
+                continue
+            res.notes += cl.notes + [f"read in chunks (a log over {STREAM_MIN_BYTES >> 20} MiB): not checked for a "
+                                     "leak test, and time gaps restart the filter"]
+            out.append(res)
+        return out
 
     def analyze_log(self, log: Log, file: str) -> Iterator[ActuatorResult]:
         for act in log.actuators.values():

@@ -19,18 +19,19 @@ Alarms, the latch and re-arm rule (the same in both modes):
    ``detection``, at once). Every other statistic crossing within ``NEAR_S`` of it is noted.
 2. isolating: when the isolation window (``rules.settings.isolation_window_s`` after the
    detection) has filled, or at ``close()`` with the window clipped, the candidate faults are
-   fitted over it (Diagnoser._isolate) and
-   - a fault not reported yet for this actuator becomes an ``alarm`` event and a finding;
-     the CUSUMs are re-armed (restarted at zero) at the window's end, so that a second,
-     different fault later on is detected and reported;
-   - the same fault again (it persists, and the restarted CUSUMs find it) is counted as a
-     repeat, not reported again; the next re-arm waits a hold-off that doubles with each
-     repeat (one isolation window, two, four ... at most ``lookback_s``), so that a persisting
-     fault costs a bounded share of the time;
-   - no fault of the rules explains the first alarm: the actuator's verdict is the model
-     mismatch (status ``error``, as `analyze` reports it) and the monitor latches: the model
-     does not describe this machine, so later alarms would say nothing new. A later
-     unexplained alarm after a fault was found is counted, with the same hold-off.
+   fitted over it (Diagnoser._isolate).
+3. latch: the statistics that crossed in this episode are latched: they never alarm again in
+   this run (the fault found persists, and the healthy model's residuals stay off while it
+   does). Every other statistic is re-armed, restarted at zero at the window's end.
+4. A fault not reported yet for this actuator becomes an ``alarm`` event and a finding; the
+   same fault again (a persisting fault that reached another statistic) is counted as a
+   repeat, not reported again. So a second, different fault later on is reported when it
+   moves a statistic the first did not, and an actuator is isolated at most once per
+   statistic (bounded work however long a fault persists).
+5. No fault of the rules explains the *first* alarm: the verdict is the model mismatch
+   (status ``error``, as `analyze` reports it) and the monitor latches every statistic: the
+   model does not describe this machine, so later alarms would say nothing new. A later
+   unexplained alarm after a fault was found is counted (``unexplained``).
 """
 
 from __future__ import annotations
@@ -39,7 +40,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..logdata import ActuatorLog
 from .generator import Block
 from .lpv import SENSORS
 from .result import ActuatorResult, Finding, Traces
@@ -49,9 +49,10 @@ GAP_FACTOR = 1.5  # as io.read's default: an interval this many dt long skipped 
 NEAR_S = 0.5  # crossings this soon after the first are reported with it (Finding.residuals)
 LOOKBACK_S = 60.0
 OUTSIDE_NOTE = 0.05  # say so when more of a log than this lies outside the calibrated operating range
+MAX_GAPS_KEPT = 100
 BASELINE_S = 5.0  # isolate.BASELINE_S: healthy readings before the onset for the signal tests
 
-ARMED, ISOLATING, HOLD, LATCHED = "armed", "isolating", "hold", "latched"
+ARMED, ISOLATING, LATCHED = "armed", "isolating", "latched"
 
 
 class History:
@@ -116,18 +117,18 @@ class Monitor:
         self.t_first: float | None = None
         self.t_last = -np.inf
         self.out_of_order = 0
-        self.gaps: list[tuple[float, float]] = []
+        self.gaps: list[tuple[float, float]] = []  # the first MAX_GAPS_KEPT
+        self.n_gaps = 0
         self.state = ARMED
         self.episode: Episode | None = None
-        self.rearm_at = 0
         self.repeats = 0
         self.findings: list[Finding] = []
         self.detections = 0
         self.unexplained = 0
         self.error: str | None = None
         self.isolated = False
-        self.peak: dict[str, float] = {}
         self._traces: list = []
+        self.notes: list[str] = []
 
     # -- input ------------------------------------------------------------------------------
     def push(self, t, signals: dict) -> list[dict]:
@@ -135,10 +136,12 @@ class Monitor:
         t = np.asarray(t, dtype=float)
         if not len(t):
             return []
-        keep = np.isfinite(t)
-        run = np.maximum.accumulate(np.concatenate([[self.t_last], np.where(keep, t, -np.inf)]))
-        keep &= t > run[:-1]
-        if not keep.all():
+        in_order = t[0] > self.t_last and (len(t) == 1 or bool((t[1:] > t[:-1]).all()))  # NaN compares False
+        if not in_order:
+            keep = np.isfinite(t)
+            run = np.maximum.accumulate(np.concatenate([[self.t_last], np.where(keep, t, -np.inf)]))
+            keep &= t > run[:-1]
+        if not in_order and not keep.all():
             self.out_of_order += int((~keep).sum())
             t = t[keep]
             signals = {k: np.asarray(v, dtype=float)[keep] for k, v in signals.items()}
@@ -183,30 +186,36 @@ class Monitor:
         self.near_n = int(NEAR_S / self.dt)
         self.back_n = max(int(self.diag.rules.settings.pre_onset_s / self.dt), int(BASELINE_S / self.dt))
         self.last_processed_t = float(t[0]) - self.dt
-        self.peak = {f"{n}:{k}": 0.0 for n in self.names for k in ("up", "down", "var")}
+        self._peak = np.zeros((len(self.names), 3))  # g / h since the last snapshot
+        self.latched = np.zeros((len(self.names), 3), dtype=bool)
         return self._process(t, sig)
 
     def _process(self, t, sig) -> list[dict]:
         events = []
         step = max(1, self.cap // 4)  # the ring buffer always holds what an isolation looks back into
         # Split at time gaps, then into pieces the ring buffer holds.
-        holes = np.flatnonzero(np.diff(np.concatenate([[self.last_processed_t], t])) > GAP_FACTOR * self.dt)
-        bounds = sorted(set([0, len(t)] + holes.tolist()))
+        if len(t) == 1:
+            holes = [0] if t[0] - self.last_processed_t > GAP_FACTOR * self.dt else []
+        else:
+            holes = np.flatnonzero(np.diff(np.concatenate([[self.last_processed_t], t])) > GAP_FACTOR * self.dt).tolist()
+        bounds = sorted(set([0, len(t)] + holes))
         for a, b in zip(bounds[:-1], bounds[1:]):
             if a in holes:
-                events.append(self._restart(float(t[a])))
+                events.append(self._restart(float(t[a - 1]) if a else self.last_processed_t, float(t[a])))
             for c in range(a, b, step):
                 d = min(b, c + step)
                 events += self._piece(t[c:d], {k: v[c:d] for k, v in sig.items()})
         self.last_processed_t = float(t[-1])
         return events
 
-    def _restart(self, t0: float) -> dict:
+    def _restart(self, t_before: float, t0: float) -> dict:
         """A time gap: the filter starts again from the next readings (module docstring)."""
-        self.gaps.append((self.last_processed_t, t0))
+        self.n_gaps += 1
+        if len(self.gaps) < MAX_GAPS_KEPT:  # bounded over days of streaming
+            self.gaps.append((t_before, t0))
         self._restart_pending = True
         self.masker.restart(t0, after_gap=True)
-        return {"event": "gap", "t": t0, "actuator": self.actuator, "from_s": self.last_processed_t, "to_s": t0}
+        return {"event": "gap", "t": t0, "actuator": self.actuator, "from_s": t_before, "to_s": t0}
 
     def _piece(self, t, sig) -> list[dict]:
         from .pipeline import engine_arrays
@@ -230,10 +239,7 @@ class Monitor:
     # -- detection and the latch rule ------------------------------------------------------
     def _cusum(self, x, mask, a, pos, end):
         hits, peak, stats = self.cusum.push(x[pos:end], mask[pos:end], a, keep=self.keep_traces)
-        for (j, i), r in np.ndenumerate(peak):
-            key = f"{self.names[j]}:{('up', 'down', 'var')[i]}"
-            if r > self.peak[key]:
-                self.peak[key] = float(r)
+        np.maximum(self._peak, peak, out=self._peak)
         if self.keep_traces:
             self._traces.append([a, None, None, None, None, stats])
         return hits
@@ -266,12 +272,6 @@ class Monitor:
                 pos = end
                 if k0 + pos == self.episode.due:
                     events += self._isolate()
-            elif self.state == HOLD:
-                end = min(n, self.rearm_at - k0)
-                pos = end
-                if k0 + pos == self.rearm_at:
-                    self.cusum.rearm(self.rearm_at)
-                    self.state = ARMED
             else:  # LATCHED
                 break
         return events
@@ -294,19 +294,31 @@ class Monitor:
         rel = lambda h: Detection(h[0], h[1], max(h[2] - lo, 0), h[3] - lo)  # noqa: E731
         first = rel(ep.first)
         prep = Prepared(block, self.dt, self.channels, {}, self.null)
-        finding = self.diag._isolate(prep, self.stage.gen, zs, first, [rel(h) for h in ep.hits])
+        if len(block.t) - first.onset < 2:  # the stream ended right at the onset: nothing to fit yet
+            finding = None
+        else:
+            try:
+                finding = self.diag._isolate(prep, self.stage.gen, zs, first, [rel(h) for h in ep.hits])
+            except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+                # A degenerate window (a few samples, all masked) must not stop a stream that runs for days.
+                self.notes.append(f"the alarm at t = {float(block.t[first.alarm]):.3f} s could not be isolated: {exc}")
+                finding = None
+        latch = np.zeros_like(self.latched)
+        for h in ep.hits + [ep.first]:
+            latch[self.names.index(h[0]), ("up", "down", "var").index(h[1])] = True
+        self.latched |= latch
         events = []
         if finding is None and not self.findings and self.error is None:
             self.error, _ = self.diag.mismatch_message(first, block.t, self.t_first, self.channels)
             self.state = LATCHED
             return [{"event": "mismatch", "t": float(block.t[first.alarm]), "actuator": self.actuator, "message": self.error}]
+        self._rearm(end)
         if finding is None:
             self.unexplained += 1
-            self._hold(end, repeat=True)
             return events
         key = (finding.cls, finding.component, finding.kind)
         if any((f.cls, f.component, f.kind) == key for f in self.findings):
-            self._hold(end, repeat=True)
+            self.repeats += 1
             return events
         if not self.findings and self.detections == 1:
             _, from_start = self.diag.mismatch_message(first, block.t, self.t_first, self.channels)
@@ -314,38 +326,38 @@ class Monitor:
                 finding.evidence.append("the residuals are out of range from the start of the log: a fault present before "
                                         "the log began, or a rig file that does not describe this machine")
         self.findings.append(finding)
-        self.repeats = 0
-        self._hold(end, repeat=False)
         events.append({"event": "alarm", "t": finding.detected_s, "actuator": self.actuator, "file": self.file,
                        **finding.to_json()})
         return events
 
-    def _hold(self, end: int, repeat: bool) -> None:
-        if repeat:
-            self.repeats += 1
-        wait = min(self.iso_n * (2 ** self.repeats - 1) if repeat else 0, self.cap)
-        self.rearm_at = end + wait
-        if wait == 0:
-            self.cusum.rearm(end)
-            self.state = ARMED
-        else:
-            self.state = HOLD
+    def _rearm(self, end: int) -> None:
+        if self.latched.all():
+            self.state = LATCHED
+            return
+        self.cusum.rearm(end, self.latched)
+        self.state = ARMED
 
     # -- the end ----------------------------------------------------------------------------
     def snapshot(self) -> dict:
         """What a dashboard shows; the peak ratios are those since the last snapshot."""
-        peak, self.peak = self.peak, {k: 0.0 for k in self.peak}
+        peak = {}
+        if self.started:
+            peak = {f"{n}:{k}": float(self._peak[j, i]) for j, n in enumerate(self.names)
+                    for i, k in enumerate(("up", "down", "var"))}
+            self._peak[:] = 0.0
         f = self.findings[-1] if self.findings else None
         return {"actuator": self.actuator, "state": self.state, "samples": self.n, "t": self.t_last,
                 "finding": f, "error": self.error, "peak": peak, "out_of_order": self.out_of_order,
-                "gaps": len(self.gaps), "detections": self.detections}
+                "gaps": self.n_gaps, "detections": self.detections}
 
     def close(self) -> ActuatorResult:
-        """Finish: isolate a pending alarm over its clipped window, and the actuator's result."""
+        """Finish: isolate a pending alarm over its clipped window, and the actuator's result.
+        The events this raises (a pending alarm's) are left in ``closing_events``."""
+        self.closing_events = []
         if not self.started and self._pending:
-            self._start(at_close=True)
+            self.closing_events += self._start(at_close=True)
         if self.started and self.state == ISOLATING:
-            self._isolate(at_close=True)
+            self.closing_events += self._isolate(at_close=True)
         n = self.n
         res = ActuatorResult(file=self.file, actuator=self.actuator, status="healthy", channels=self.channels,
                              duration_s=(self.t_end - self.t_first) if n else 0.0, samples=n,
@@ -365,10 +377,11 @@ class Monitor:
                              "operating range the thresholds were calibrated on (speeds, openings, pressures, rates): there "
                              "the model-error map is held at its edge; calibrating on healthy logs of this kind of run "
                              "(`pneudiag fit`) makes the verdict firmer")
+        res.notes += self.notes
         if self.out_of_order:
             res.notes.append(f"{self.out_of_order} samples dropped: their time was not after the sample before")
         if self.gaps:
-            res.notes.append(f"the filter restarted after {len(self.gaps)} time gap(s), the first at "
+            res.notes.append(f"the filter restarted after {self.n_gaps} time gap(s), the first at "
                              f"{self.gaps[0][0]:.3f}-{self.gaps[0][1]:.3f} s")
         if self.started:
             res.generators = [self.stage.gen.name]
@@ -404,5 +417,16 @@ class Monitor:
         return Traces(t, sig, {nm: x[:, j] for j, nm in enumerate(self.names)}, stats, thresholds, mask)
 
 
-def monitor_log(diagnoser, act: ActuatorLog, **kw) -> Monitor:
-    return Monitor(diagnoser, act.name, act.channels, **kw)
+def warm_up(diagnoser) -> None:
+    """Load the compiled kernels (numba's cache) before a stream starts, so that the first
+    samples of a live source are not held up (a UDP socket would drop them meanwhile)."""
+    model = diagnoser.model
+    n = int(2 * WARMUP_S / 1e-3)
+    t = np.arange(n) * 1e-3
+    p = model.equilibrium_pressures()
+    sig = {"valve_cmd": np.full(n, model.null_v), "position": np.full(n, model.stroke / 2),
+           "pressure_p": np.full(n, p[0]), "pressure_n": np.full(n, p[1]), "acceleration": np.zeros(n)}
+    m = Monitor(diagnoser, "warm-up", list(sig))
+    m.push(t[:10], {k: v[:10] for k, v in sig.items()})
+    m.push(t[10:], {k: v[10:] for k, v in sig.items()})
+    m.close()

@@ -26,7 +26,7 @@ from .kalman import KalmanResidual
 from .parity import ParityResidual
 from .lpv import SENSORS
 from .modelerror import Whitener
-from .result import ActuatorResult, Alternative, Finding, Traces
+from .result import ActuatorResult, Alternative, Finding
 from .rules import Rules
 from .stages import (BEYOND_STROKE_M, END_STOP_DILATE_S, END_STOP_MARGIN_M, MAX_PISTON_SPEED_M_PER_S, WARMUP_S,  # noqa: F401
                      CausalMask,
@@ -146,11 +146,16 @@ class Diagnoser:
     def normalise(self, gen: KalmanResidual, innov: np.ndarray, svar: np.ndarray) -> np.ndarray:
         """Normalised residuals (n, m) from a chunk of raw innovations and their variances."""
         raw = (innov / np.sqrt(svar))[:, gen.used]
-        x = np.empty_like(raw)
-        for j, name in enumerate(gen.residual_names):
-            norm = self.calibration.norm(name)
-            x[:, j] = (raw[:, j] - norm.mean) / norm.std
-        return x
+        mean, std = self._norm_arrays(tuple(gen.residual_names))
+        return (raw - mean) / std
+
+    def _norm_arrays(self, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Each residual's healthy mean and standard deviation (calibration), as arrays; cached."""
+        cache = self.__dict__.setdefault("_norm_cache", {})
+        if names not in cache:
+            cache[names] = (np.array([self.calibration.norm(n).mean for n in names]),
+                            np.array([self.calibration.norm(n).std for n in names]))
+        return cache[names]
 
     def whitener(self, gen: KalmanResidual) -> Whitener:
         """The calibration's model-error maps of the filter's channels (engine.modelerror)."""
