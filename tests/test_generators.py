@@ -312,3 +312,43 @@ def test_reversal_variance_follows_the_stribeck_hump(real_model):
         assert reversal_variance(v0, v1, P, F, dt) == pytest.approx(expected(v0, v1), rel=1e-5)
     # Far beyond it the law is a line again.
     assert reversal_variance(20 * vs, 21 * vs, P, F, dt) < 1e-9 * bound
+
+
+# -- a logged supply pressure is the model's input ---------------------------------------------------
+@pytest.fixture(scope="module")
+def supply_drop_log(model, rig):
+    channels = DEFAULT_CHANNELS + ("supply_pressure",)
+    return _prepared(model, rig, 8.0, seed=11, faults=("supply/supply/pressure_drop:100kPa@4",), channels=channels)
+
+
+@pytest.mark.parametrize("name", GENERATORS)
+def test_run_equals_step_with_a_supply_input(name, model, supply_drop_log):
+    b = supply_drop_log.block
+    assert b.supply is not None and np.nanmin(b.supply) < model.p_supply - 9e4
+    gen = _make(name, model, supply_drop_log)
+    batch = gen.run(b)
+    gen.reset(b)
+    step = gen.step
+    takes_supply = "supply" in step.__code__.co_varnames
+    online = np.array([step(b.u_open[k], b.Y[k], bool(b.mask[k]), b.supply[k]) if takes_supply else
+                       step(b.u_open[k], b.Y[k], bool(b.mask[k])) for k in range(len(b.t))])
+    ok = np.isfinite(batch)
+    assert np.array_equal(np.isnan(batch), np.isnan(online))
+    np.testing.assert_allclose(online[ok], batch[ok], rtol=1e-8, atol=1e-9)
+
+
+def test_the_filter_takes_the_logged_supply_and_stays_quiet_through_a_supply_drop(model, supply_drop_log):
+    # With the supply as its input the filter explains the slower filling; with the rig's fixed
+    # supply (the log's channel ignored) the pressure residuals respond to the drop.
+    b = supply_drop_log.block
+    gen = REGISTRY["kalman"](model, supply_drop_log.dt, b.present)
+    after = (b.t > 4.5) & ~b.mask
+    before = (b.t > 1.0) & (b.t < 4.0) & ~b.mask
+    used = gen.run(b)
+    blind = gen.run(Block(b.t, b.u_open, b.Y, b.mask))  # supply=None
+    p = [gen.residual_names.index("kalman.pressure_p"), gen.residual_names.index("kalman.pressure_n")]
+    rms = lambda x, sel: float(np.sqrt(np.nanmean(x[sel][:, p] ** 2)))  # noqa: E731
+    assert rms(used, after) < 1.5 * rms(used, before)
+    assert rms(blind, after) > 2.0 * rms(used, after)
+    # Before the drop the logged supply is the rig's plus sensor noise: about the same residuals.
+    assert rms(used, before) == pytest.approx(rms(blind, before), rel=0.1)

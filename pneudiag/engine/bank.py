@@ -108,11 +108,11 @@ class ObserverBank:
             obs.reset(block)
         self._g = np.ones(len(self.observers))
 
-    def step(self, u_open: float, y: np.ndarray, masked: bool = False) -> np.ndarray:
+    def step(self, u_open: float, y: np.ndarray, masked: bool = False, supply: float = float("nan")) -> np.ndarray:
         out = np.full(len(self.observers), np.nan)
         y = np.asarray(y, dtype=float)
         for j, obs in enumerate(self.observers):
-            obs.step(u_open, y, masked)
+            obs.step(u_open, y, masked, supply)
             rows = obs.used & np.isfinite(y)
             if masked or not rows.any():
                 continue

@@ -34,7 +34,8 @@ import math
 import numpy as np
 from numba import njit
 
-from ..model.actuator import F_FRICTION, F_GAIN, P_AREA_N, P_AREA_P, P_LOAD_SLOPE, P_MASS, P_TAU, P_VISC
+from ..model.actuator import (F_FRICTION, F_GAIN, F_SUPPLY_DROP, P_AREA_N, P_AREA_P, P_LOAD_SLOPE, P_MASS, P_PS, P_TAU,
+                              P_VISC)
 from ..model.linear import force_balance, jacobian
 from .lpv import NZ, _matmul, clamp, continuous, discretise_ws, expm_phi_apply5, reversal_variance, substeps
 
@@ -205,11 +206,12 @@ def _propagate(Pk, Ad, q, dt, tmp, nz):
 
 
 @njit(cache=True)
-def _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_index, half_range,
+def _run_general(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, hyp_kind, hyp_index, half_range,
                  innov, svar, nis, loglik, zs, z, Pk):
     """Any state size and hypothesis: the filter loop with every buffer allocated once."""
     n = Y.shape[0]
     nz = z.shape[0]
+    F0 = F0_rig.copy()  # this sample's plant-fault vector: the measured supply enters as a drop
     A = np.empty((nz, nz))
     f = np.empty(nz)
     F = np.empty(F0.shape[0])
@@ -233,6 +235,7 @@ def _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_in
     g, gx, g2, g3, g4, b, t = (np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz),
                                np.empty(nz))
     for k in range(n):
+        _supply_into(F0_rig, supply, k, P, F0)
         for i in range(nz):
             zs[k, i] = z[i]
         if not mask[k]:
@@ -280,7 +283,7 @@ def _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_in
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis, loglik, zs, z, Pk):
+def _run_nominal(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, innov, svar, nis, loglik, zs, z, Pk):
     """The five-state filter without a hypothesis: `_run_general`'s steps with fixed sizes,
     H's unit rows as indices, lpv.continuous and lpv.discretise written out around the
     Jacobian and expm_phi_apply5 (the unit ratios s_j / s_i precomputed).
@@ -289,6 +292,7 @@ def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis
     inf/NaN instead of raising, as nowhere here divides by a zero a valid rig can produce);
     neither changes how NaN (a missing sample) propagates or is tested."""
     n = Y.shape[0]
+    F0 = F0_rig.copy()  # this sample's plant-fault vector: the measured supply enters as a drop
     A4 = np.empty((4, 4))
     dfds = np.empty(4)
     f4 = np.empty(4)
@@ -311,6 +315,7 @@ def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis
             Ri[i, j] = scale[i] / scale[j]
     unit = (2, 0, 1)  # the state each of position, pressure_p, pressure_n measures
     for k in range(n):
+        _supply_into(F0_rig, supply, k, P, F0)
         for i in range(NZ):
             zs[k, i] = z[i]
         if not mask[k]:
@@ -439,9 +444,31 @@ def _propagate5(Pk, Ad, q, dt, tmp):
         Pk[i, i] += 0.5 * q[i] * dt
 
 
+@njit(cache=True, inline="always")
+def _supply_into(F0_rig, supply, k, P, F0):
+    """F0 for sample k: the rig's plant faults, and a logged supply pressure as the model's
+    supply input (a drop of P_s(rig) - P_s(measured) in eq. 1's upstream pressure, where the
+    flows use P[P_PS] - F[F_SUPPLY_DROP]); the rig's supply where none is logged (NaN)."""
+    F0[F_SUPPLY_DROP] = F0_rig[F_SUPPLY_DROP]
+    if supply.shape[0] > 0:
+        ps = supply[k]
+        if np.isfinite(ps):
+            F0[F_SUPPLY_DROP] = F0_rig[F_SUPPLY_DROP] + P[P_PS] - ps
+
+
 @njit(cache=True)
 def ekf_run(u_open, Y, used, mask, P, F0, q, r, z0, P0, dt, scale, hyp_kind=0, hyp_index=-1, half_range=5.0):
-    """Run the filter over a block. Y is (n, 4) in lpv.SENSORS order, NaN where missing.
+    """`ekf_run_inputs` with the rig's supply pressure throughout (no supply input)."""
+    return ekf_run_inputs(u_open, np.empty(0), Y, used, mask, P, F0, q, r, z0, P0, dt, scale, hyp_kind, hyp_index,
+                          half_range)
+
+
+@njit(cache=True)
+def ekf_run_inputs(u_open, supply, Y, used, mask, P, F0, q, r, z0, P0, dt, scale, hyp_kind=0, hyp_index=-1,
+                   half_range=5.0):
+    """Run the filter over a block. Y is (n, 4) in lpv.SENSORS order, NaN where missing;
+    ``supply`` (n,) the logged supply pressure (Pa abs) as a per-sample input, NaN where
+    missing, or empty for the rig's (`ekf_run`).
 
     ``used`` (4,) selects the channels the filter may use; ``mask`` (n,) skips updates
     (end stops, gaps). ``z0``/``P0`` carry any hypothesis states after the five model
@@ -459,8 +486,8 @@ def ekf_run(u_open, Y, used, mask, P, F0, q, r, z0, P0, dt, scale, hyp_kind=0, h
     z = z0.copy()
     Pk = P0.copy()
     if nz == NZ and hyp_kind == HYP_NONE:
-        _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis, loglik, zs, z, Pk)
+        _run_nominal(u_open, supply, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis, loglik, zs, z, Pk)
     else:
-        _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_index, half_range,
+        _run_general(u_open, supply, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_index, half_range,
                      innov, svar, nis, loglik, zs, z, Pk)
     return innov, svar, nis, loglik, zs, z, Pk

@@ -73,6 +73,8 @@ class Block:
     u_open: np.ndarray  # (n,) commanded spool opening, s_cmd(u)
     Y: np.ndarray  # (n, 4) in lpv.SENSORS order, NaN where absent or missing
     mask: np.ndarray  # (n,) True where the model is not trusted
+    # (n,) logged supply pressure (Pa abs), the model's supply input where finite; None: the rig's
+    supply: np.ndarray | None = None
 
     @property
     def present(self) -> np.ndarray:

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..model.actuator import ActuatorModel
 from ..model.valve import orifice_flow
-from .ekf import HYP_NONE, ekf_run
+from .ekf import HYP_NONE, ekf_run_inputs
 from .generator import Block, FilterTuning, measurement_variances
 from .hypotheses import ESTIMATORS, Estimator
 from .lpv import NZ, SENSORS, scale_vector
@@ -92,8 +92,9 @@ def _run(model: ActuatorModel, w: Window, used, tuning: FilterTuning, est: Estim
 
     def seg(lo, hi, z, P, qq):
         none = np.zeros(hi - lo, dtype=np.bool_)  # the filter runs through masks; scoring skips them
-        return ekf_run(u[lo:hi], b.Y[lo:hi], used, none, model.params, F0, qq, R, z, P, dt, scale, kind, index,
-                       model.half_range_v)
+        supply = np.empty(0) if b.supply is None else np.ascontiguousarray(b.supply[lo:hi], dtype=float)
+        return ekf_run_inputs(u[lo:hi], supply, b.Y[lo:hi], used, none, model.params, F0, qq, R, z, P, dt, scale, kind,
+                              index, model.half_range_v)
 
     if n_aug == 0 or w.k_on == 0:
         P = np.diag(p0 + np.concatenate([np.zeros(NZ), prior]))
@@ -136,7 +137,8 @@ def window_for(model: ActuatorModel, block: Block, zs: np.ndarray, k_on: int, k_
     dt = float(np.median(np.diff(block.t)))
     w0 = max(0, k_on - int(rules.settings.pre_onset_s / dt))
     w1 = min(len(block.t), k_det + int(rules.settings.isolation_window_s / dt))
-    sub = Block(block.t[w0:w1], block.u_open[w0:w1], block.Y[w0:w1], block.mask[w0:w1])
+    sub = Block(block.t[w0:w1], block.u_open[w0:w1], block.Y[w0:w1], block.mask[w0:w1],
+                None if block.supply is None else block.supply[w0:w1])
     w = Window(sub, k_on - w0, zs[w0].copy(), 0.0, np.empty(0), np.empty(0))
     innov, svar, _, ll, *_ = _run(model, w, used, tuning, None)
     w.nominal_ll = _post_onset(ll, w)

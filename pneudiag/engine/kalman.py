@@ -1,7 +1,8 @@
 """Kalman-filter residuals: innovations of the re-linearised model with every available sensor.
 
 ``run`` is the compiled batch path (engine.ekf); ``step`` drives filterpy's KalmanFilter
-through the same equations sample by sample, so `watch` and `analyze` agree (tested).
+through the same equations sample by sample, so `watch` and `analyze` agree (tested). A
+logged supply pressure (Block.supply) is the model's supply input in both, sample by sample.
 """
 
 from __future__ import annotations
@@ -9,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from ..model.actuator import HEALTHY, ActuatorModel
-from .ekf import ekf_run
+from ..model.actuator import F_SUPPLY_DROP, HEALTHY, P_PS, ActuatorModel
+from .ekf import ekf_run_inputs
 from .generator import Block, FilterTuning, measurement_variances, register
 from .lpv import MAX_SUBSTEPS, NZ, SENSORS, clamp, discretise, measure, reversal_variance, scale_vector, substeps
 from .ekf import _model
@@ -61,8 +62,10 @@ class KalmanResidual:
         z0, P0 = initial_state(self.model, block)
         # The filter keeps tracking through masked stretches (end stops): the mask only keeps
         # them out of the evaluation. Missing samples (NaN) are skipped channel by channel.
-        return ekf_run(block.u_open, block.Y, self.used, np.zeros(len(block.t), dtype=np.bool_), self.model.params, self.F, self.q, self.r,
-                       z0, P0, self.dt, self.scale, 0, -1, self.model.half_range_v)
+        supply = np.empty(0) if block.supply is None else np.ascontiguousarray(block.supply, dtype=float)
+        return ekf_run_inputs(block.u_open, supply, block.Y, self.used, np.zeros(len(block.t), dtype=np.bool_),
+                              self.model.params, self.F, self.q, self.r, z0, P0, self.dt, self.scale, 0, -1,
+                              self.model.half_range_v)
 
     def run(self, block: Block) -> np.ndarray:
         innov, svar, *_ = self.run_full(block)
@@ -81,12 +84,17 @@ class KalmanResidual:
         self._scratch = [np.empty((NZ, NZ)), np.empty(NZ), np.empty((4, 4)), np.empty(4), np.empty(4),
                          np.empty((NZ, NZ)), np.empty(NZ)]
 
-    def step(self, u_open: float, y: np.ndarray, masked: bool = False) -> np.ndarray:
+    def step(self, u_open: float, y: np.ndarray, masked: bool = False, supply: float = float("nan")) -> np.ndarray:
         """One sample: filterpy's update with the innovations of the re-linearised model, then predict.
 
         ``masked`` does not stop the filter (see run_full); the evaluation ignores those samples.
+        ``supply``: the logged supply pressure (Pa abs) of this sample, the model's supply input
+        (NaN: the rig's), as ekf.ekf_run_inputs takes it.
         """
         kf, P, F = self._kf, self.model.params, self.F
+        if np.isfinite(supply):  # the measured supply as a drop from the rig's (ekf._supply_into)
+            F = F.copy()
+            F[F_SUPPLY_DROP] += P[P_PS] - supply
         A, f, A4, dfds, f4, A5, f5 = self._scratch
         z = kf.x[:, 0].copy()
         out = np.full(len(self.residual_names), np.nan)

@@ -24,6 +24,7 @@ from .generator import Block
 from .isolate import describe_size, fit_candidate, rank, window_for
 from .bank import ObserverBank
 from .kalman import KalmanResidual
+from .supply import supply_drop
 from .parity import ParityResidual
 from .lpv import SENSORS
 from .result import ActuatorResult, Alternative, Finding, Traces
@@ -91,7 +92,8 @@ def prepare(act: ActuatorLog, model: ActuatorModel, null_v: float | None = None)
     reasons["missing samples"] = float((gap & ~mask).mean())
     mask |= gap
     channels = [ch for ch in ("valve_cmd",) + SENSORS if act.has(ch)]
-    return Prepared(Block(t, u_open, Y, mask), dt, channels, {k: v for k, v in reasons.items() if v > 0}, null)
+    supply = np.asarray(act["supply_pressure"], float) if act.has("supply_pressure") else None  # a per-sample input
+    return Prepared(Block(t, u_open, Y, mask, supply), dt, channels, {k: v for k, v in reasons.items() if v > 0}, null)
 
 
 def plausibility_notes(act: ActuatorLog, model: ActuatorModel) -> list[str]:
@@ -170,12 +172,23 @@ class Diagnoser:
                              masked_reasons=prep.mask_reasons, metadata=dict(metadata or {}))
         self._coverage(res, prep.channels)
         res.notes += plausibility_notes(act, self.model)
+        if act.has("velocity"):
+            res.notes.append("the velocity channel is read but not used: the observers estimate the velocity from "
+                             "position, pressures and acceleration")
         if not self.calibration.calibrated:
             res.notes.append("thresholds are not calibrated for this rig: run `pneudiag fit` on healthy logs "
                              "(defaults are conservative and may miss small faults)")
         gen, x, zs, innov, svar = self.residuals(prep)
         res.generators = [gen.name]
         alarms, stats = self.detect(gen.residual_names, x, prep.block.mask)
+        if prep.block.supply is not None:  # the logged supply is the model's input: a drop is read off it
+            res.cannot_detect.append("sensor/supply_pressure/* (bias, drift, gain, stuck, noise, dropout): the logged supply "
+                                     "is the model's input; a fault of its sensor reads as a change of the supply")
+            drop = supply_drop(prep.block.t, prep.block.supply, self.model.p_supply, self.model.p_atm,
+                               self.rig.sensors.pressure_noise_Pa)
+            if drop is not None:
+                res.status = "faulty"
+                res.faults.append(drop)
         if self.keep_traces:
             res.traces = Traces(prep.block.t, {ch: act[ch] for ch in prep.channels},
                                 {n: x[:, j] for j, n in enumerate(gen.residual_names)}, stats,
@@ -203,7 +216,7 @@ class Diagnoser:
             finding.evidence.append("the residuals are out of range from the start of the log: a fault present before "
                                     "the log began, or a rig file that does not describe this machine")
         res.status = "faulty"
-        res.faults = [finding]
+        res.faults.append(finding)  # after a measured supply drop, if any
         return res
 
     def _isolate(self, prep: Prepared, gen: KalmanResidual, zs, first: Detection, alarms) -> Finding | None:
@@ -273,6 +286,7 @@ class Diagnoser:
             elif set(rule.isolate_needs) - present:
                 unisolable.setdefault(tuple(sorted(set(rule.isolate_needs) - present)), []).append(rule.id)
         res.cannot_detect = [f"without {' and '.join(m)}: {', '.join(ids)}" for m, ids in sorted(undetectable.items())]
+
         res.cannot_isolate = list(unisolable.values())
 
     def diagnose(self, log: Log, file: str) -> list[ActuatorResult]:
