@@ -4,9 +4,15 @@ Equation-error identification on the model of eq. (1)-(12), one equation at a ti
 written so that the parameters enter as simply as possible and the noisy measured
 quantity stands on one side only.
 
-Force balance, eq. (12), linear in (M, b, F_c) given measured pressures, velocity and
-acceleration:
+Force balance, eq. (12) with the load and Stribeck friction, linear in (M, b, F_c, F_L, k_L, F_s)
+given measured pressures, velocity and acceleration, and the Stribeck velocity v_s:
     A_p P_p - A_n P_n - P_atm (A_p - A_n) = M x_ddot + b x_dot + F_c tanh(x_dot / v_eps)
+                                            + F_s exp(-(x_dot/v_s)^2) tanh(x_dot / v_eps) - F_L - k_L x
+  The load F_L is a constant offset of the balance: it separates from Coulomb friction (odd in
+  the velocity) given motion both ways, from the mass given accelerations of both signs. v_s by
+  variable projection (fit.friction.fit_regression: the residual profiled over v_s). A load or
+  slope whose estimate is not distinguishable from zero is refused and kept (0 by default);
+  F_s is refused with a note where the motion used (faster than 3 v_eps) is too fast to show it.
   x_ddot from the accelerometer (else the SG second derivative of position), x_dot the SG
   derivative of position, every term through the same SG filter. Only samples in motion
   over a whole filter window (|x_dot| > 3 v_eps, and well above the velocity's noise) are
@@ -21,8 +27,11 @@ Chamber mass balances, eq. (10)-(11), solved for the pressure rate (the measured
   with m_dot from eq. (1) on the valve's four metering edges (model.valve.edge_areas):
     m_dot_p = A_max [s+ q(P_s->P_p) - s- q(P_p->P_atm)] + A_leak [q(P_s->P_p) - q(P_p->P_atm)]
   (q: eq. 1 per unit area, s+/- the positive and negative parts of the spool opening s;
-  mirrored for chamber n). Linear in (A_max, A_leak), nonlinear in (V_p0, V_n0) and in the
-  null (through s). Start: variable projection over the null, a grid search with
+  mirrored for chamber n), g the polytropic index n (in place of gamma) and q at the valve's
+  ISO 6358 critical ratio b. Linear in (A_max, A_leak), nonlinear in (V_p0, V_n0), in the null
+  (through s) and in b (through q); the whole predicted rate is proportional to n, which is
+  separate from the areas through the motion term n P A x_dot / V. The velocity's noise in that
+  term biases n low as it biases the dead volumes high: both are corrected (noise_bias). Start: variable projection over the null, a grid search with
   (A_max, A_leak) by linear least squares at each point; then nonlinear least squares
   (``scipy.optimize.least_squares``, analytic Jacobian, the null by central difference)
   over all five. Points that matter, each measured on simulated logs:
@@ -52,6 +61,13 @@ null for the gain), a relative standard error above 30 %, a null standard error 
 values and the rest fitted again, so the written rig is one consistent fit.
 
 Sensor noise: the robust spread of each signal's high-frequency residual (fit.signals).
+
+How well the model holds: per equation, R^2 (= VAF as a fraction) of the measured quantity
+(net pneumatic force, each chamber's pressure rate) and the operating regions where it fits
+worst: quantile bins of velocity, position and acceleration (force balance), spool opening,
+pressure ratio P / P_s, position and velocity (mass balances), worst bin first
+(fit.friction.worst_regions). A bin worse than WORST_REGION_NOTE x the equation's rms gets a
+note. Into FitResult.quality, the printed output and the rig file's [fit] table.
 """
 
 from __future__ import annotations
