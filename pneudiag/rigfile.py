@@ -42,6 +42,7 @@ _ALT_UNITS: dict[str, tuple[str, float]] = {
     "kN": ("N", 1e3),
     "mm_per_s": ("m_per_s", 1e-3),
     "N_per_mm": ("N_per_m", 1e3),
+    "N_per_bar": ("N_per_Pa", 1e-5),
 }
 _UNITLESS = {"through_rod", "critical_pressure_ratio", "polytropic_index", "hold_polytropic_index"}
 # Optional in [valve]: K of eq. (15) from a datasheet; sets max_orifice_area_m2 (see with_valve_gain).
@@ -71,7 +72,8 @@ def _check_value(section: str, name: str, value, path: str) -> None:
     non_negative = {"dead_volume_p_m3", "dead_volume_n_m3", "viscous_friction_N_s_per_m", "coulomb_friction_N",
                     "null_leak_area_m2", "rod_diameter_m", "position_noise_m", "pressure_noise_Pa",
                     "acceleration_noise_m_per_s2", "position_resolution_m", "pressure_resolution_Pa",
-                    "acceleration_resolution_m_per_s2", "command_min_V", "stribeck_friction_N"}
+                    "acceleration_resolution_m_per_s2", "command_min_V", "stribeck_friction_N",
+                    "coulomb_pressure_slope_N_per_Pa"}
     if name in SIGNED:
         return
     if name == "critical_pressure_ratio":

@@ -357,3 +357,26 @@ def test_cli_false_alarm_hours_sets_the_calibration_target(log_files, tmp_path):
     assert all(thresholds[10_000.0][key] >= thresholds[1.0][key] for key in thresholds[1.0])
     assert sum(thresholds[10_000.0][key] > thresholds[1.0][key] for key in thresholds[1.0]) >= 6
     assert _run("fit", log_files["track.csv"], "-o", tmp_path / "x.toml", "--false-alarm-hours", 0).exit_code == 2
+
+
+def test_coulomb_growth_with_pressure_is_fitted_only_on_request_and_weakly(real_result):
+    # REAL with seals whose Coulomb level grows 0.6 N/bar of summed gauge pressure (as the
+    # O-ring data of tests/test_friction_realdata.py). In a double-acting cylinder the summed
+    # pressure changes little in motion: k_p and F_c trade off. Three seeds gave k_p -32, -14,
+    # +18 % and F_c +11, +5, -6 %; so it is not fitted by default, and when asked for it is
+    # found within 40 % (this seed: -32 %), the sum F_c + k_p (mean summed gauge pressure) well.
+    rig = REAL.with_(load=dataclasses.replace(REAL.load, coulomb_pressure_slope_N_per_Pa=6e-6))
+    logs = [(f"{p}.csv", simulate(rig, SimConfig(profile=p, duration_s=30.0, seed=s))[0].actuator())
+            for p, s in (("track", 2), ("chirp", 102))]
+    asked = identify(logs, Rig(), only={k for k in IDENTIFIABLE if k.startswith("load.")})
+    kp = asked.parameter("load.coulomb_pressure_slope_N_per_Pa")
+    assert kp.identified, kp.reason
+    assert kp.value == pytest.approx(6e-6, rel=0.4)
+    fc = asked.parameter("load.coulomb_friction_N").value
+    assert fc == pytest.approx(15.0, rel=0.15)
+    gauge = 2 * (5e5 - 1.01325e5)  # a typical summed gauge pressure in motion on this rig (~8 bar)
+    assert fc + kp.value * gauge == pytest.approx(15.0 + 6e-6 * gauge, rel=0.03)
+    # By default it is not fitted, and says why; the rig keeps its start value.
+    default = real_result.parameter("load.coulomb_pressure_slope_N_per_Pa")
+    assert not default.identified and "collinear with Coulomb friction" in default.reason
+    assert rig_value(real_result.rig, "load.coulomb_pressure_slope_N_per_Pa") == 0.0

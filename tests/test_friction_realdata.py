@@ -15,7 +15,8 @@ offset per file):
 The seals' sliding friction grows with pressure (4.0, 5.5, 7.2, 8.0 N at 1, 3, 5, 7 bar); their
 friction passes the reversal smoothly, without a breakaway peak above the sliding level: the
 best Stribeck term has F_s < 0 and buys only ~4 % of rms. A Stribeck law with F_s > 0 does not
-describe these seals; pressure-dependent Coulomb friction does.
+describe these seals; pressure-dependent Coulomb friction does, and the model has it
+(load.coulomb_pressure_slope_N_per_Pa, which `pneudiag fit` identifies).
 """
 
 from __future__ import annotations
@@ -106,3 +107,28 @@ def test_the_seals_show_no_stribeck_breakaway(orings):
     for bar, m in singles.items():
         one = fit_friction_law([m], V_EPS, stribeck=True)
         assert one.terms["stribeck_N"] < 2 * one.stderr["stribeck_N"], (bar, one.terms, one.stderr)
+
+
+def test_the_models_friction_law_with_its_pressure_slope_reproduces_the_seals(orings):
+    # The fitted law, as rig keys (load.coulomb_friction_N, load.viscous_friction_N_s_per_m,
+    # load.coulomb_pressure_slope_N_per_Pa), in ActuatorModel.friction: the single chamber is
+    # P_p, the other side open (P_n = P_atm). At each file's median speeds each way it gives the
+    # file's median sliding friction within 0.8 N (worst 0.72 N, at 5 bar; the fit's rms is 1.0 N).
+    import dataclasses
+
+    from pneudiag.model.actuator import ActuatorModel
+    from pneudiag.model.params import Rig
+
+    law = fit_friction_law(list(orings.values()), V_EPS, pressure=True)
+    base = Rig()
+    rig = base.with_(load=dataclasses.replace(
+        base.load, coulomb_friction_N=law.terms["coulomb_N"], viscous_friction_N_s_per_m=law.terms["viscous_N_s_per_m"],
+        coulomb_pressure_slope_N_per_Pa=law.terms["coulomb_per_Pa_N_per_Pa"], coulomb_smoothing_m_per_s=V_EPS))
+    model = ActuatorModel(rig)
+    for bar, m in orings.items():
+        fast = np.abs(m.velocity) > 5e-3
+        up, down = np.median(m.friction[fast & (m.velocity > 0)]), np.median(m.friction[fast & (m.velocity < 0)])
+        p = float(np.median(m.pressure))
+        v_up, v_down = np.median(m.velocity[fast & (m.velocity > 0)]), np.median(m.velocity[fast & (m.velocity < 0)])
+        modelled = float(model.friction(v_up, pp=p, pn=model.p_atm) - model.friction(v_down, pp=p, pn=model.p_atm)) / 2
+        assert modelled == pytest.approx((up - down) / 2, abs=0.8), (bar, modelled, (up - down) / 2)

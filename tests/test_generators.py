@@ -237,7 +237,7 @@ def real_rig():
     return base.with_(
         cylinder=Cylinder(polytropic_index=1.2),
         load=Load(load_force_N=-24.5, load_force_slope_N_per_m=-50.0, stribeck_friction_N=5.0,
-                  stribeck_velocity_m_per_s=0.03),
+                  stribeck_velocity_m_per_s=0.03, coulomb_pressure_slope_N_per_Pa=3e-6),
         valve=Valve(critical_pressure_ratio=0.3),
     )
 
@@ -293,25 +293,31 @@ def test_reversal_variance_follows_the_stribeck_hump(real_model):
 
     P, F, dt = real_model.params, HEALTHY.vector(), 1e-3
     ve = P[P_VEPS]
+    pa = real_model.p_atm
+    pp, pn = pa + 4e5, pa + 2e5  # 6 bar of summed gauge pressure: k_p adds 1.8 N to the level
+    level = P[P_COUL] + real_model.coulomb_p * (pp + pn - 2 * pa)
+
+    def rv(v0, v1):
+        return reversal_variance(v0, v1, P, F, dt, pp + pn)
+
     def expected(v0, v1):  # the friction's departure from its tangent at v0, from ActuatorModel.friction
-        phi = lambda v: float(real_model.friction(v)) - real_model.viscous * v  # noqa: E731
+        phi = lambda v: float(real_model.friction(v, pp=pp, pn=pn)) - real_model.viscous * v  # noqa: E731
         h = 1e-7
         r = abs(phi(v1) - phi(v0) - (phi(v0 + h) - phi(v0 - h)) / (2 * h) * (v1 - v0))
         return (r * dt / P[P_MASS]) ** 2 / 3.0
 
-    # Across the knee the jump is the breakaway level F_c + F_s, not F_c alone.
-    bound = (2.0 * (P[P_COUL] + P[P_STRIBECK]) * dt / P[P_MASS]) ** 2 / 3.0
-    across = reversal_variance(3 * ve, -3 * ve, P, F, dt)
+    # Across the knee the jump is the breakaway level F_c + k_p p + F_s, not F_c alone.
+    bound = (2.0 * (level + P[P_STRIBECK]) * dt / P[P_MASS]) ** 2 / 3.0
+    across = rv(3 * ve, -3 * ve)
     coulomb_only = (2.0 * P[P_COUL] * dt / P[P_MASS]) ** 2 / 3.0
     assert across == pytest.approx(expected(3 * ve, -3 * ve), rel=1e-6)
     assert coulomb_only < 0.6 * bound < across
     # Anywhere, the variance is the law's departure from its tangent (the Stribeck slope included).
     vs = real_model.v_stribeck
-    assert reversal_variance(0.5 * vs, 1.5 * vs, P, F, dt) == pytest.approx(expected(0.5 * vs, 1.5 * vs), rel=1e-6)
-    for v0, v1 in ((-2 * ve, 0.5 * ve), (2 * vs, 3 * vs), (-vs, -0.2 * vs)):
-        assert reversal_variance(v0, v1, P, F, dt) == pytest.approx(expected(v0, v1), rel=1e-5)
+    for v0, v1 in ((0.5 * vs, 1.5 * vs), (-2 * ve, 0.5 * ve), (2 * vs, 3 * vs), (-vs, -0.2 * vs)):
+        assert rv(v0, v1) == pytest.approx(expected(v0, v1), rel=1e-5)
     # Far beyond it the law is a line again.
-    assert reversal_variance(20 * vs, 21 * vs, P, F, dt) < 1e-9 * bound
+    assert rv(20 * vs, 21 * vs) < 1e-9 * bound
 
 
 # -- a logged supply pressure is the model's input ---------------------------------------------------

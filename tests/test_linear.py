@@ -298,15 +298,16 @@ def test_discretisation_composes_over_steps(model):
 REAL_RIG = Rig().with_(
     cylinder=Cylinder(polytropic_index=1.2),
     load=Load(load_force_N=-14.7, load_force_slope_N_per_m=-120.0, stribeck_friction_N=6.0,
-              stribeck_velocity_m_per_s=0.02),
+              stribeck_velocity_m_per_s=0.02, coulomb_pressure_slope_N_per_Pa=6e-6),
     valve=Valve(critical_pressure_ratio=0.3),
 )
 
 
 @pytest.mark.parametrize("point", POINTS, ids=lambda p: f"v{p.velocity_m_per_s:g}_u{p.command_V}")
 def test_jacobian_of_a_real_rig_matches_finite_differences(point):
-    # The load's position slope (A[3, 2]), the Stribeck term in the damping (A[3, 3]) and the
-    # polytropic n in every pressure row must all be in the analytic Jacobian.
+    # The load's position slope (A[3, 2]), the Stribeck term in the damping (A[3, 3]), the seal
+    # friction's growth with pressure (A[3, 0], A[3, 1]) and the polytropic n in every pressure
+    # row must all be in the analytic Jacobian.
     model = ActuatorModel(REAL_RIG)
     lin = linearise(model, point)
     A, B, f0 = numeric_linearisation(model, point)

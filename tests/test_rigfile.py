@@ -198,12 +198,14 @@ def test_real_rig_keys_with_units_and_the_sonic_conductance(tmp_path):
 
     path = write(tmp_path, "[cylinder]\npolytropic_index = 1.2\n[load]\nload_force_kN = -0.0245\n"
                            "load_force_slope_N_per_mm = -0.06\nstribeck_friction_N = 4\n"
-                           "stribeck_velocity_mm_per_s = 20\n[valve]\ncritical_pressure_ratio = 0.3\n"
+                           "stribeck_velocity_mm_per_s = 20\ncoulomb_pressure_slope_N_per_bar = 0.6\n"
+                           "[valve]\ncritical_pressure_ratio = 0.3\n"
                            "sonic_conductance_m3_per_s_Pa = 5e-9\n")
     rig = load_rig(path)
     assert rig.cylinder.polytropic_index == 1.2
     assert rig.load.load_force_N == pytest.approx(-24.5) and rig.load.load_force_slope_N_per_m == pytest.approx(-60.0)
     assert rig.load.stribeck_friction_N == 4.0 and rig.load.stribeck_velocity_m_per_s == pytest.approx(0.02)
+    assert rig.load.coulomb_pressure_slope_N_per_Pa == pytest.approx(6e-6)
     # ISO 6358: choked flow C rho_0 P_u sqrt(T_0/T) = eq. (1)'s A P_u lambda2 / sqrt(R T).
     area = rig.valve.max_orifice_area_m2
     assert area == pytest.approx(area_from_sonic_conductance(5e-9)) and sonic_conductance(area) == pytest.approx(5e-9)
@@ -223,4 +225,4 @@ def test_new_keys_default_to_the_old_model():
     rig = Rig()
     assert rig.cylinder.polytropic_index == 1.4
     assert rig.load.load_force_N == 0.0 and rig.load.load_force_slope_N_per_m == 0.0
-    assert rig.load.stribeck_friction_N == 0.0
+    assert rig.load.stribeck_friction_N == 0.0 and rig.load.coulomb_pressure_slope_N_per_Pa == 0.0

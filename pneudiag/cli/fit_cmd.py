@@ -155,7 +155,8 @@ def _finite_or_null(obj):
     help=(
         "Identify the rig's parameters (and detection thresholds) from healthy logs; write a rig file.\n\n"
         "Identified: the valve's gain (K of eq. 15), null, underlap leak and ISO 6358 critical ratio b, the chambers' "
-        "polytropic index and dead volumes, viscous, Coulomb and Stribeck friction, the moving mass, a constant load "
+        "polytropic index and dead volumes, viscous, Coulomb (and its growth with pressure) and Stribeck friction, the "
+        "moving mass, a constant load "
         "(and its position slope), the sensors' noise levels (and the supply pressure if logged). "
         "Per equation (force balance, both chambers' mass balances) it says how much of the data the model explains "
         "(R², VAF) and where it fits worst. "

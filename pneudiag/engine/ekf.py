@@ -111,13 +111,13 @@ def _accel_row(z, P, F, F0, hyp_kind, hyp_index, Fp, H, row):
     (lpv.measure), the force balance's row of model.linear.jacobian computed alone (no flows)."""
     n = z.shape[0]
     v = z[3]
-    yhat, dcoul = force_balance(z[0], z[1], z[2], v, P, F)
+    yhat, dcoul, dfp = force_balance(z[0], z[1], z[2], v, P, F)
     damping = P[P_VISC]
     damping += dcoul  # the Coulomb-Stribeck term's slope
     damping *= F[F_FRICTION]
     im = 1.0 / P[P_MASS]
-    H[row, 0] = P[P_AREA_P] * im
-    H[row, 1] = -P[P_AREA_N] * im
+    H[row, 0] = (P[P_AREA_P] - F[F_FRICTION] * dfp) * im  # the seal friction's growth with pressure
+    H[row, 1] = (-P[P_AREA_N] - F[F_FRICTION] * dfp) * im
     H[row, 2] = P[P_LOAD_SLOPE] * im  # the load's position slope k_L / M
     H[row, 3] = -damping * im
     H[row, 4] = 0.0
@@ -279,7 +279,7 @@ def _run_general(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, hyp_
                 z[i] += step[i]
             clamp(z, P)
             _propagate(Pk, Ad, q, h, tmp, nz)
-            Pk[3, 3] += reversal_variance(v0, z[3], P, F, h)
+            Pk[3, 3] += reversal_variance(v0, z[3], P, F, h, z[0] + z[1])
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
@@ -389,7 +389,7 @@ def _run_nominal(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, inno
                 for j in range(NZ):
                     Ad[i, j] = E[i, j] * Ri[i, j]
             _propagate5(Pk, Ad, q, h, tmp)
-            Pk[3, 3] += reversal_variance(v0, z[3], P, F0, h)
+            Pk[3, 3] += reversal_variance(v0, z[3], P, F0, h, z[0] + z[1])
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")

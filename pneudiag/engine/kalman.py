@@ -133,5 +133,5 @@ class KalmanResidual:
             z = kf.x[:, 0].copy()
             clamp(z, P)
             kf.x = z.reshape(-1, 1)
-            kf.P[3, 3] += reversal_variance(v0, z[3], P, F, h)
+            kf.P[3, 3] += reversal_variance(v0, z[3], P, F, h, z[0] + z[1])
         return out

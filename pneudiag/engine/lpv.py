@@ -23,8 +23,8 @@ import math
 import numpy as np
 from numba import njit
 
-from ..model.actuator import (F_FRICTION, P_COUL, P_MASS, P_PATM, P_STRIBECK, P_STROKE, P_TAU, P_VEPS, raw_acceleration,
-                              stribeck_level)
+from ..model.actuator import (F_FRICTION, P_COUL, P_COUL_P, P_MASS, P_PATM, P_STRIBECK, P_STROKE, P_TAU, P_VEPS,
+                              friction_level, raw_acceleration)
 from ..model.linear import jacobian
 
 NZ = 5
@@ -420,7 +420,7 @@ def substeps(dp_p, dp_n, dv, ds):
 
 
 @njit(cache=True)
-def reversal_variance(v0, v1, P, F, dt):
+def reversal_variance(v0, v1, P, F, dt, p_sum=0.0):
     """Extra velocity variance of a prediction step from v0 to v1 across the Coulomb knee.
 
     The step linearises the friction phi(v) = (F_c + F_s exp(-(v/v_s)^2)) tanh(v / v_eps) at
@@ -430,14 +430,15 @@ def reversal_variance(v0, v1, P, F, dt):
     term about 2 (F_c + F_s), more where the tangent at v0 is on the Stribeck slope),
     for part of the step: a velocity error of up to r dt / m, uniform over that range, hence
     (r dt / m)^2 / 3. Zero on the linear stretches (stuck, or sliding well clear of v = 0).
+    ``p_sum`` = P_p + P_n (Pa abs) for the Coulomb level's growth with pressure, held over the step.
     """
     ve = P[P_VEPS]
     t0 = math.tanh(v0 / ve)
-    if P[P_STRIBECK] == 0.0:  # plain Coulomb: as before, to the bit
+    if P[P_STRIBECK] == 0.0 and P[P_COUL_P] == 0.0:  # plain Coulomb: as before, to the bit
         r = P[P_COUL] * F[F_FRICTION] * abs(math.tanh(v1 / ve) - t0 - (1.0 - t0 * t0) * (v1 - v0) / ve)
     else:
-        l0, dl0 = stribeck_level(v0, P)
-        l1, _ = stribeck_level(v1, P)
+        l0, dl0 = friction_level(p_sum, 0.0, v0, P)  # (friction_level takes P_p + P_n as a sum)
+        l1, _ = friction_level(p_sum, 0.0, v1, P)
         slope = l0 * (1.0 - t0 * t0) / ve + dl0 * t0  # phi'(v0), product rule
         r = F[F_FRICTION] * abs(l1 * math.tanh(v1 / ve) - l0 * t0 - slope * (v1 - v0))
     e = r * dt / P[P_MASS]

@@ -238,12 +238,15 @@ class ParityResidual:
             x0 = np.full_like(v0, m.stroke / 2)
         acc = a0 if a0 is not None else np.zeros_like(v0)
         fric = m.friction(v0) - m.external_force(x0)  # friction less the load (eq. 12's other forces)
+        # The Coulomb level's growth with pressure, k_p (P_p + P_n - 2 P_atm) tanh(v / v_eps):
+        # linear in the unknown pressure, so eq. (12) still solves for it directly.
+        kth = m.coulomb_p * np.tanh(np.asarray(v0, float) / m.v_eps)
         if pp0 is None and pn0 is None:
             pp0, pn0 = np.full_like(v0, self._pe[0]), np.full_like(v0, self._pe[1])
         elif pp0 is None:
-            pp0 = (m.mass * acc + fric + pn0 * an + pa * (ap - an)) / ap
+            pp0 = (m.mass * acc + fric + kth * (pn0 - 2 * pa) + pn0 * an + pa * (ap - an)) / (ap - kth)
         elif pn0 is None:
-            pn0 = (pp0 * ap - pa * (ap - an) - fric - m.mass * acc) / an
+            pn0 = (pp0 * ap - pa * (ap - an) - fric - kth * (pp0 - 2 * pa) - m.mass * acc) / (an + kth)
         return x0, pp0, pn0
 
     def _stretch_point(self, Yw: np.ndarray, uw: np.ndarray, mw: np.ndarray, prev):

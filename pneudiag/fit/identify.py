@@ -92,7 +92,17 @@ from .signals import END_STOP_MARGIN_M, Smoother, dilate, noise_std, odd_window,
 
 FORCE_KEYS = ("load.moving_mass_kg", "load.viscous_friction_N_s_per_m", "load.coulomb_friction_N",
               "load.load_force_N", "load.load_force_slope_N_per_m", "load.stribeck_friction_N",
-              "load.stribeck_velocity_m_per_s")
+              "load.stribeck_velocity_m_per_s", "load.coulomb_pressure_slope_N_per_Pa")
+# Identified only when asked for (``only``), with why. Coulomb's growth with pressure: in a
+# double-acting cylinder the chambers' summed gauge pressure changes little in motion, so
+# k_p (P_p + P_n - 2 P_atm) is nearly collinear with F_c; on simulated logs of a rig with
+# k_p = 0.6 N/bar three seeds gave -32, -14 and +18 % (F_c +11, +5, -6 %), far outside the
+# standard errors, which do not see the valley. A single-chamber friction test pins it well
+# (tests/test_friction_realdata.py).
+ON_REQUEST = {"load.coulomb_pressure_slope_N_per_Pa": (
+    "nearly collinear with Coulomb friction in a double-acting cylinder; estimates spread by ~30 %")}
+# Keys solved linearly -> their column of _Force.regressors (F_s and v_s are handled apart).
+LINEAR_FORCE_COLUMNS = {0: 0, 1: 1, 2: 2, 3: 3, 4: 4, 7: 5}
 SIGNED_KEYS = ("load.load_force_N", "load.load_force_slope_N_per_m")  # may be negative or zero
 MASS_KEYS = ("cylinder.dead_volume_p_m3", "cylinder.dead_volume_n_m3", "valve.max_orifice_area_m2",
              "valve.null_leak_area_m2", "valve.null_V", "valve.critical_pressure_ratio", "cylinder.polytropic_index")
@@ -108,6 +118,7 @@ UNITS = {
     "load.moving_mass_kg": "kg", "load.viscous_friction_N_s_per_m": "N s/m", "load.coulomb_friction_N": "N",
     "load.load_force_N": "N", "load.load_force_slope_N_per_m": "N/m", "load.stribeck_friction_N": "N",
     "load.stribeck_velocity_m_per_s": "m/s", "valve.critical_pressure_ratio": "1", "cylinder.polytropic_index": "1",
+    "load.coulomb_pressure_slope_N_per_Pa": "N/Pa",
     CONDUCTANCE_KEY: "m^3/(s Pa)",
     "cylinder.dead_volume_p_m3": "m^3", "cylinder.dead_volume_n_m3": "m^3",
     "sensors.position_noise_m": "m", "sensors.pressure_noise_Pa": "Pa", "sensors.acceleration_noise_m_per_s2": "m/s^2",
@@ -205,10 +216,11 @@ def with_values(rig: Rig, values: dict[str, float]) -> Rig:
 @dataclass
 class _Force:
     target: np.ndarray  # net pneumatic force (N), smoothed
-    regressors: np.ndarray  # (n, 5): x_ddot, x_dot, smoothed tanh(x_dot / v_eps), -1 (load), -x (its slope)
+    regressors: np.ndarray  # (n, 6): x_ddot, x_dot, smoothed tanh(x_dot / v_eps), -1 (load), -x (its slope),
+    #                        smoothed (P_p + P_n - 2 P_atm) tanh(x_dot / v_eps) (Coulomb's growth with pressure)
     rows: np.ndarray  # usable samples
     window: int
-    noise_var: np.ndarray  # (5,) variance of each regressor's noise per sample (errors in variables)
+    noise_var: np.ndarray  # (6,) variance of each regressor's noise per sample (errors in variables)
     v: np.ndarray  # SG velocity (before smoothing again), for the Stribeck column
     smoother: Smoother
     v_eps: float
@@ -327,10 +339,15 @@ def _prepare(name: str, act: ActuatorLog, model: ActuatorModel) -> _Log:
         # var(noise) / var(regressor): a few % for b at slow speeds. Its variance follows
         # from the signals' noise levels and is taken off the normal equations (_fit_force).
         var_acc = (_total_noise(act, "acceleration") * sm.noise_gain(0)) ** 2 if with_acc else (sx * sm.noise_gain(2)) ** 2
-        noise_var = np.array([var_acc, (sx * sm.noise_gain(1)) ** 2, 0.0, 0.0, (sx * sm.noise_gain(0)) ** 2])
+        sp = _total_noise(act, "pressure_p") ** 2 + _total_noise(act, "pressure_n") ** 2
+        noise_var = np.array([var_acc, (sx * sm.noise_gain(1)) ** 2, 0.0, 0.0, (sx * sm.noise_gain(0)) ** 2,
+                              sp * sm.noise_gain(0) ** 2])
         # eq. (12) with the load: pneumatic force = M x_ddot + friction - (F_L + k_L x)
         load_cols = np.column_stack([-np.ones(n), -sm(x)])
-        force = _Force(target, np.column_stack([acc, v, coul, load_cols]), rows, w, noise_var, v, sm, model.v_eps)
+        gauge_sum = np.asarray(act["pressure_p"], float) + np.asarray(act["pressure_n"], float) - 2.0 * model.p_atm
+        coul_p = sm(gauge_sum * np.tanh(v / model.v_eps))  # the Coulomb level's pressure part, smoothed likewise
+        force = _Force(target, np.column_stack([acc, v, coul, load_cols, coul_p]), rows, w, noise_var, v, sm,
+                       model.v_eps)
         moving = int(rows.sum())
         if moving >= need:
             excited["motion"] = f"{moving * dt:.1f} s in motion"
@@ -437,7 +454,7 @@ def _fit_force(logs: list[_Log], start: Rig, free: list[str], out: dict, quality
             out[key] = (None, None, f"not excited: {reasons}")
         return
     theta_start = np.array([rig_value(start, k) for k in FORCE_KEYS])
-    X = np.vstack([lg.force.regressors[lg.force.rows] for lg in usable])  # columns 0-4 of FORCE_KEYS
+    X = np.vstack([lg.force.regressors[lg.force.rows] for lg in usable])  # LINEAR_FORCE_COLUMNS
     y = np.concatenate([lg.force.target[lg.force.rows] for lg in usable])
     lengths = [int(lg.force.rows.sum()) for lg in usable]
     noise = sum(n * lg.force.noise_var for n, lg in zip(lengths, usable))  # sum over rows of E[noise^2]
@@ -452,23 +469,25 @@ def _fit_force(logs: list[_Log], start: Rig, free: list[str], out: dict, quality
     cov_of: dict[int, float] = {}
     for _ in range(len(FORCE_KEYS) + 1):
         free_now = [i for i, k in enumerate(FORCE_KEYS) if k in free and k not in refused]
-        lin = [i for i in free_now if i < 5]
+        lin = [i for i in free_now if i in LINEAR_FORCE_COLUMNS]
         fs_free, vs_free = 5 in free_now, 6 in free_now and 5 in free_now
         theta = theta_start.copy()
         # Held parameters move to the right-hand side (the Stribeck term at its start values).
-        held = [i for i in range(5) if i not in lin]
-        rhs = y - X[:, held] @ theta_start[held]
+        held = [i for i in LINEAR_FORCE_COLUMNS if i not in lin]
+        rhs = y - X[:, [LINEAR_FORCE_COLUMNS[i] for i in held]] @ theta_start[held]
         if not fs_free and theta_start[5] != 0.0:
             rhs = rhs - theta_start[5] * stribeck(theta_start[6])
-        cols = X[:, lin]
-        col_noise = noise[lin]
+        cols = X[:, [LINEAR_FORCE_COLUMNS[i] for i in lin]]
+        col_noise = noise[[LINEAR_FORCE_COLUMNS[i] for i in lin]]
         if fs_free and not vs_free:  # F_s alone: an ordinary column at the held v_s
             cols = np.column_stack([cols, stribeck(theta_start[6])])
             col_noise = np.append(col_noise, 0.0)
         fit = fit_regression(rhs, cols, col_noise, blocks, stribeck if vs_free else None)
         order = lin + ([5] if fs_free else []) + ([6] if vs_free else [])
         newly = {}
-        if not fit.solvable:
+        if not fit.solvable and 7 in order:  # the weakest first: Coulomb's pressure part
+            newly[FORCE_KEYS[7]] = "not separable from Coulomb friction: " + _force_hint(FORCE_KEYS[7], X, v_all, theta)
+        elif not fit.solvable:
             for i in order:
                 newly[FORCE_KEYS[i]] = "the regressors are buried in their own noise: " + _force_hint(FORCE_KEYS[i], X, v_all, theta)
         else:
@@ -499,7 +518,7 @@ def _fit_force(logs: list[_Log], start: Rig, free: list[str], out: dict, quality
         if not newly:
             break
         refused.update(newly)
-    e = fit_e if fit.solvable else y - X @ theta_start[:5]
+    e = fit_e if fit.solvable else y - X[:, list(LINEAR_FORCE_COLUMNS.values())] @ theta_start[list(LINEAR_FORCE_COLUMNS)]
     for i in order:
         if FORCE_KEYS[i] in refused or not fit.solvable:
             continue
@@ -534,6 +553,9 @@ def _force_hint(key: str, X: np.ndarray, v: np.ndarray, theta: np.ndarray) -> st
         x = -X[:, 4]
         return (f"the position range in motion ({(x.max() - x.min()) * 1e3:.0f} mm) does not pin down a position-dependent "
                 "load (a spring), or the rig has none")
+    if key == "load.coulomb_pressure_slope_N_per_Pa":
+        return ("the chambers' summed gauge pressure in motion varies too little to tell a pressure-dependent "
+                "Coulomb level from a constant one, or the seals' friction does not grow with pressure")
     if key in ("load.stribeck_friction_N", "load.stribeck_velocity_m_per_s"):
         va = np.abs(v)
         return (f"the motion used is faster than {va.min() * 1e3:.0f} mm/s (5 % of it below "
@@ -960,7 +982,7 @@ def identify(logs: list[tuple[str, ActuatorLog]], start: Rig, *, only: set[str] 
         unknown = sorted(set(only) - set(IDENTIFIABLE))
         if unknown:
             raise UsageError(f"cannot identify {', '.join(unknown)}; identifiable: {', '.join(IDENTIFIABLE)}")
-    wanted = [k for k in IDENTIFIABLE if only is None or k in only]
+    wanted = [k for k in IDENTIFIABLE if (only is None and k not in ON_REQUEST) or (only is not None and k in only)]
     physical = [k for k in wanted if k in FORCE_KEYS + MASS_KEYS]
     model = ActuatorModel(start)
     prepared, rejected = [], []
@@ -1010,7 +1032,10 @@ def identify(logs: list[tuple[str, ActuatorLog]], start: Rig, *, only: set[str] 
         if key not in out:
             if key == SUPPLY_KEY and key not in wanted:
                 continue
-            params.append(ParameterFit(key, UNITS[key], s0, s0, None, False, NOT_REQUESTED + " (only=...): start value kept"))
+            why = ON_REQUEST.get(key, "") if only is None else ""
+            params.append(ParameterFit(key, UNITS[key], s0, s0, None, False,
+                                       NOT_REQUESTED + (f" by default ({why}; ask with only=...)" if why else " (only=...)")
+                                       + ": start value kept"))
             continue
         v, se, why = out[key]
         if v is None:

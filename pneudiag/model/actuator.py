@@ -10,9 +10,9 @@ adiabatic chamber is n = gamma = 1.4; heat exchange with the walls lowers it tow
     dP_n/dt = n R T / V_n * m_dot_n + n P_n A_n x_dot / V_n
 Force balance, eq. (12), with unequal areas, the rod's side open to atmosphere, an external
 load F_L + k_L x (positive extending: gravity on a vertical axis, a spring), viscous and
-(smoothed) Coulomb friction with an optional Stribeck breakaway F_s:
+(smoothed) Coulomb friction with an optional Stribeck breakaway F_s and growth with pressure k_p:
     M x_ddot = P_p A_p - P_n A_n - P_atm (A_p - A_n) + F_L + k_L x
-               - b x_dot - (F_c + F_s exp(-(x_dot / v_s)^2)) tanh(x_dot / v_eps)
+               - b x_dot - (F_c + k_p (P_p + P_n - 2 P_atm) + F_s exp(-(x_dot / v_s)^2)) tanh(x_dot / v_eps)
 Spool: first-order lag, ds/dt = (s_cmd - s) / tau.
 End stops at x = 0 and x = L are hard: the piston stops there (a plastic impact).
 
@@ -36,10 +36,11 @@ N_STATES = 5
 PP, PN, X, V, S = range(N_STATES)
 
 # Packed parameter vector, for the compiled kernels.
-# Fields 16-20 (polytropic index, load, Stribeck) were appended, so older indices hold.
+# Fields 16-21 (polytropic index, load, Stribeck, Coulomb's pressure slope) were appended, so
+# older indices hold.
 (P_AREA_P, P_AREA_N, P_STROKE, P_V0P, P_V0N, P_MASS, P_VISC, P_COUL, P_VEPS, P_AMAX, P_ALEAK,
- P_B, P_TAU, P_PS, P_PATM, P_TEMP, P_POLY, P_LOAD, P_LOAD_SLOPE, P_STRIBECK, P_VSTRIBECK) = range(21)
-N_PARAMS = 21
+ P_B, P_TAU, P_PS, P_PATM, P_TEMP, P_POLY, P_LOAD, P_LOAD_SLOPE, P_STRIBECK, P_VSTRIBECK, P_COUL_P) = range(22)
+N_PARAMS = 22
 # Packed plant-fault vector (PlantFaults field order).
 F_GAIN, F_LEAK_P, F_LEAK_N, F_LEAK_INT, F_SUPPLY_DROP, F_FRICTION = range(6)
 
@@ -92,6 +93,17 @@ def stribeck_level(v, P):
 
 
 @njit(cache=True, inline="always")
+def friction_level(pp, pn, v, P):
+    """F_c + k_p (P_p + P_n - 2 P_atm) + F_s exp(-(v / v_s)^2): the level the tanh switches, and
+    its slope in v (the pressure part's slope in either pressure is k_p)."""
+    level, dlevel = stribeck_level(v, P)
+    kp = P[P_COUL_P]
+    if kp != 0.0:  # 0 (the default) adds nothing, to the bit
+        level += kp * (pp + pn - 2.0 * P[P_PATM])  # seals pressed by both chambers' gauge pressure
+    return level, dlevel
+
+
+@njit(cache=True, inline="always")
 def load_force(x, P):
     """External force on the rod (N, positive extending): F_L + k_L x."""
     return P[P_LOAD] + P[P_LOAD_SLOPE] * x
@@ -101,7 +113,7 @@ def load_force(x, P):
 def raw_acceleration(pp, pn, x, v, P, F):
     """Eq. (12) with the load and Stribeck friction solved for x_ddot, before the end stops."""
     force = pp * P[P_AREA_P] - pn * P[P_AREA_N] - P[P_PATM] * (P[P_AREA_P] - P[P_AREA_N])  # pneumatic
-    level, _ = stribeck_level(v, P)
+    level, _ = friction_level(pp, pn, v, P)
     friction = F[F_FRICTION] * (P[P_VISC] * v + level * math.tanh(v / P[P_VEPS]))
     return (force + load_force(x, P) - friction) / P[P_MASS]
 
@@ -207,6 +219,7 @@ class ActuatorModel:
         self.v_eps = ld.coulomb_smoothing_m_per_s
         self.stribeck, self.v_stribeck = ld.stribeck_friction_N, ld.stribeck_velocity_m_per_s
         self.load, self.load_slope = ld.load_force_N, ld.load_force_slope_N_per_m
+        self.coulomb_p = ld.coulomb_pressure_slope_N_per_Pa
         self.poly = c.polytropic_index
         self.grt = self.poly * R_AIR_J_PER_KG_K * sp.temperature_K  # n R T of eq. (10)-(11)
         self.max_area, self.leak_area = vl.max_orifice_area_m2, vl.null_leak_area_m2
@@ -219,7 +232,7 @@ class ActuatorModel:
             self.area_p, self.area_n, self.stroke, self.v0_p, self.v0_n, self.mass, self.viscous,
             self.coulomb, self.v_eps, self.max_area, self.leak_area, self.b, self.tau,
             self.p_supply, self.p_atm, self.temp, self.poly, self.load, self.load_slope, self.stribeck,
-            self.v_stribeck,
+            self.v_stribeck, self.coulomb_p,
         ])
 
     def volumes(self, x):
@@ -230,10 +243,13 @@ class ActuatorModel:
         """Net pneumatic force on the piston (N), positive extending."""
         return pp * self.area_p - pn * self.area_n - self.p_atm * (self.area_p - self.area_n)
 
-    def friction(self, v, factor=1.0):
-        """Viscous, Coulomb and Stribeck friction (N) at velocity v, eq. (12)."""
+    def friction(self, v, factor=1.0, pp=None, pn=None):
+        """Viscous, Coulomb and Stribeck friction (N) at velocity v, eq. (12); with the chamber
+        pressures (pp, pn, Pa abs) the Coulomb level's growth with pressure too."""
         v = np.asarray(v, float)
         level = self.coulomb + self.stribeck * np.exp(-((v / self.v_stribeck) ** 2))
+        if pp is not None and pn is not None:
+            level = level + self.coulomb_p * (np.asarray(pp, float) + np.asarray(pn, float) - 2.0 * self.p_atm)
         return factor * (self.viscous * v + level * np.tanh(v / self.v_eps))
 
     def external_force(self, x):

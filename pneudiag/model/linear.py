@@ -34,7 +34,7 @@ from scipy.linalg import expm
 
 from .actuator import (F_FRICTION, F_GAIN, F_LEAK_INT, F_LEAK_N, F_LEAK_P, F_SUPPLY_DROP, HEALTHY, P_AMAX, P_ALEAK,
                        P_AREA_N, P_AREA_P, P_B, P_LOAD, P_LOAD_SLOPE, P_MASS, P_PATM, P_POLY, P_PS, P_STROKE, P_TEMP,
-                       P_V0N, P_V0P, P_VEPS, P_VISC, ActuatorModel, PlantFaults, stribeck_level)
+                       P_COUL_P, P_V0N, P_V0P, P_VEPS, P_VISC, ActuatorModel, PlantFaults, friction_level)
 from .params import R_AIR_J_PER_KG_K
 from .valve import _orifice_c, edge_area_slopes, edge_areas
 
@@ -64,9 +64,10 @@ class LinearModel:
 
 @njit(cache=True)
 def force_balance(pp, pn, x, v, P, F):
-    """Eq. (12) solved for x_ddot (actuator.raw_acceleration), and the slope of the
-    Coulomb-Stribeck term d/dv [(F_c + F_s e^-(v/v_s)^2) tanh(v / v_eps)] (N s/m), the tanh
-    and sech^2 from one exponential instead of a tanh and a cosh.
+    """Eq. (12) solved for x_ddot (actuator.raw_acceleration), the slope of the Coulomb-Stribeck
+    term d/dv [(F_c + k_p (P_p + P_n - 2 P_atm) + F_s e^-(v/v_s)^2) tanh(v / v_eps)] (N s/m) and
+    its slope in either chamber pressure, k_p tanh(v / v_eps) (N/Pa); the tanh and sech^2 from
+    one exponential instead of a tanh and a cosh.
 
     (1 - e) / (1 + e) with e = exp(-2 |v| / v_eps) is tanh to a few ulps in absolute terms,
     which is what the force sum sees."""
@@ -76,11 +77,12 @@ def force_balance(pp, pn, x, v, P, F):
     if xv < 0.0:
         th = -th
     sech2 = 4.0 * e / ((1.0 + e) * (1.0 + e))
-    level, dlevel = stribeck_level(v, P)  # F_c + F_s exp(-(v/v_s)^2), its slope
+    level, dlevel = friction_level(pp, pn, v, P)  # F_c + k_p (P_p + P_n - 2 P_atm) + F_s exp(-(v/v_s)^2)
     force = pp * P[P_AREA_P] - pn * P[P_AREA_N] - P[P_PATM] * (P[P_AREA_P] - P[P_AREA_N])
     friction = F[F_FRICTION] * (P[P_VISC] * v + level * th)
     acc = (force + P[P_LOAD] + P[P_LOAD_SLOPE] * x - friction) / P[P_MASS]  # the load F_L + k_L x
-    return acc, level / P[P_VEPS] * sech2 + dlevel * th  # product rule on level * tanh
+    # product rule on level * tanh; and d(friction)/dP_p = d/dP_n = k_p tanh (before the fault factor)
+    return acc, level / P[P_VEPS] * sech2 + dlevel * th, P[P_COUL_P] * th
 
 
 @njit(cache=True)
@@ -127,7 +129,7 @@ def jacobian(pp, pn, x, v, s, P, F, smooth_coulomb, A, dfds, f0):
     ganv = g * an * ivn
     dpp = gp * m_p - gapv * pp * v  # eq. (10)
     dpn = gn * m_n + ganv * pn * v  # eq. (11)
-    acc, dcoul = force_balance(pp, pn, x, v, P, F)  # eq. (12)
+    acc, dcoul, dfp = force_balance(pp, pn, x, v, P, F)  # eq. (12)
     damping = P[P_VISC]
     if smooth_coulomb:
         damping += dcoul  # the smoothed Coulomb-Stribeck term's slope
@@ -144,8 +146,8 @@ def jacobian(pp, pn, x, v, s, P, F, smooth_coulomb, A, dfds, f0):
     A[2, 1] = 0.0
     A[2, 2] = 0.0
     A[2, 3] = 1.0
-    A[3, 0] = ap * im  # eq. (19)
-    A[3, 1] = -an * im
+    A[3, 0] = (ap - F[F_FRICTION] * dfp) * im  # eq. (19), less the seal friction's growth with P_p
+    A[3, 1] = (-an - F[F_FRICTION] * dfp) * im  # ... and with P_n
     A[3, 2] = P[P_LOAD_SLOPE] * im  # d(F_L + k_L x)/dx / M
     A[3, 3] = -damping * im
     dfds[0] = gp * gain * (d_sp * q_sp - d_pe * q_pe)  # eq. (17): K g R T / V_p, K per unit opening

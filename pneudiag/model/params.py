@@ -64,6 +64,10 @@ class Load:
     # the speed (0: off, the plain Coulomb + viscous law).
     stribeck_friction_N: float = 0.0
     stribeck_velocity_m_per_s: float = 0.01
+    # Coulomb friction's growth with the chambers' gauge pressures, per Pa of
+    # (P_p - P_atm) + (P_n - P_atm): pressure presses the seals' lips (realdata friction_zillen:
+    # ~0.6 N/bar on a 25 mm O-ring seal; tests/test_friction_realdata.py). 0: off.
+    coulomb_pressure_slope_N_per_Pa: float = 0.0
     # External load on the rod, positive in the extending direction, at x = 0 (retracted):
     # a payload's weight on a vertical axis is -m g (m g sin(angle) inclined). Plus a part
     # linear in the position (a spring pulling back: a negative slope).
