@@ -286,7 +286,6 @@ class Diagnoser:
             elif set(rule.isolate_needs) - present:
                 unisolable.setdefault(tuple(sorted(set(rule.isolate_needs) - present)), []).append(rule.id)
         res.cannot_detect = [f"without {' and '.join(m)}: {', '.join(ids)}" for m, ids in sorted(undetectable.items())]
-
         res.cannot_isolate = list(unisolable.values())
 
     def diagnose(self, log: Log, file: str) -> list[ActuatorResult]:
