@@ -292,7 +292,9 @@ def _run_nominal(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, inno
     inf/NaN instead of raising, as nowhere here divides by a zero a valid rig can produce);
     neither changes how NaN (a missing sample) propagates or is tested."""
     n = Y.shape[0]
-    F0 = F0_rig.copy()  # this sample's plant-fault vector: the measured supply enters as a drop
+    has_supply = supply.shape[0] > 0
+    # this sample's plant-fault vector: the measured supply enters as a drop (else the rig's, untouched)
+    F0 = F0_rig.copy() if has_supply else F0_rig
     A4 = np.empty((4, 4))
     dfds = np.empty(4)
     f4 = np.empty(4)
@@ -315,7 +317,8 @@ def _run_nominal(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, inno
             Ri[i, j] = scale[i] / scale[j]
     unit = (2, 0, 1)  # the state each of position, pressure_p, pressure_n measures
     for k in range(n):
-        _supply_into(F0_rig, supply, k, P, F0)
+        if has_supply:
+            _supply_into(F0_rig, supply, k, P, F0)
         for i in range(NZ):
             zs[k, i] = z[i]
         if not mask[k]:
