@@ -181,7 +181,7 @@ REAL = TRUTH.with_(
     valve=dataclasses.replace(TRUTH.valve, critical_pressure_ratio=0.3),
     cylinder=dataclasses.replace(TRUTH.cylinder, polytropic_index=1.2),
 )
-# Worst error over six noise seeds of the same experiment (/tmp script in the branch's report),
+# Worst error over six noise seeds of the same experiment (benchmarks/fit_real_rig.py --seeds 6),
 # and the tolerance here (about twice that): absolute for b and n, else relative.
 #   b 0.0017 / 0.005; n 0.0059 / 0.015; load 0.07 % / 1 %; mass 0.52 % / 3 %; viscous, Coulomb
 #   0.25 %, 0.38 % / 3 %; Stribeck F_s 4.5 % / 10 %, v_s 2.8 % / 6 %; dead volumes 2.9 %, 1.8 % / 6 %, 4 %;
