@@ -237,7 +237,7 @@ def real_rig():
     return base.with_(
         cylinder=Cylinder(polytropic_index=1.2),
         load=Load(load_force_N=-24.5, load_force_slope_N_per_m=-50.0, stribeck_friction_N=5.0,
-                  stribeck_velocity_m_per_s=0.03),
+                  stribeck_velocity_m_per_s=0.03, coulomb_pressure_slope_N_per_Pa=3e-6),
         valve=Valve(critical_pressure_ratio=0.3),
     )
 
@@ -293,22 +293,68 @@ def test_reversal_variance_follows_the_stribeck_hump(real_model):
 
     P, F, dt = real_model.params, HEALTHY.vector(), 1e-3
     ve = P[P_VEPS]
+    pa = real_model.p_atm
+    pp, pn = pa + 4e5, pa + 2e5  # 6 bar of summed gauge pressure: k_p adds 1.8 N to the level
+    level = P[P_COUL] + real_model.coulomb_p * (pp + pn - 2 * pa)
+
+    def rv(v0, v1):
+        return reversal_variance(v0, v1, P, F, dt, pp + pn)
+
     def expected(v0, v1):  # the friction's departure from its tangent at v0, from ActuatorModel.friction
-        phi = lambda v: float(real_model.friction(v)) - real_model.viscous * v  # noqa: E731
+        phi = lambda v: float(real_model.friction(v, pp=pp, pn=pn)) - real_model.viscous * v  # noqa: E731
         h = 1e-7
         r = abs(phi(v1) - phi(v0) - (phi(v0 + h) - phi(v0 - h)) / (2 * h) * (v1 - v0))
         return (r * dt / P[P_MASS]) ** 2 / 3.0
 
-    # Across the knee the jump is the breakaway level F_c + F_s, not F_c alone.
-    bound = (2.0 * (P[P_COUL] + P[P_STRIBECK]) * dt / P[P_MASS]) ** 2 / 3.0
-    across = reversal_variance(3 * ve, -3 * ve, P, F, dt)
+    # Across the knee the jump is the breakaway level F_c + k_p p + F_s, not F_c alone.
+    bound = (2.0 * (level + P[P_STRIBECK]) * dt / P[P_MASS]) ** 2 / 3.0
+    across = rv(3 * ve, -3 * ve)
     coulomb_only = (2.0 * P[P_COUL] * dt / P[P_MASS]) ** 2 / 3.0
     assert across == pytest.approx(expected(3 * ve, -3 * ve), rel=1e-6)
     assert coulomb_only < 0.6 * bound < across
     # Anywhere, the variance is the law's departure from its tangent (the Stribeck slope included).
     vs = real_model.v_stribeck
-    assert reversal_variance(0.5 * vs, 1.5 * vs, P, F, dt) == pytest.approx(expected(0.5 * vs, 1.5 * vs), rel=1e-6)
-    for v0, v1 in ((-2 * ve, 0.5 * ve), (2 * vs, 3 * vs), (-vs, -0.2 * vs)):
-        assert reversal_variance(v0, v1, P, F, dt) == pytest.approx(expected(v0, v1), rel=1e-5)
+    for v0, v1 in ((0.5 * vs, 1.5 * vs), (-2 * ve, 0.5 * ve), (2 * vs, 3 * vs), (-vs, -0.2 * vs)):
+        assert rv(v0, v1) == pytest.approx(expected(v0, v1), rel=1e-5)
     # Far beyond it the law is a line again.
-    assert reversal_variance(20 * vs, 21 * vs, P, F, dt) < 1e-9 * bound
+    assert rv(20 * vs, 21 * vs) < 1e-9 * bound
+
+
+# -- a logged supply pressure is the model's input ---------------------------------------------------
+@pytest.fixture(scope="module")
+def supply_drop_log(model, rig):
+    channels = DEFAULT_CHANNELS + ("supply_pressure",)
+    return _prepared(model, rig, 8.0, seed=11, faults=("supply/supply/pressure_drop:100kPa@4",), channels=channels)
+
+
+@pytest.mark.parametrize("name", GENERATORS)
+def test_run_equals_step_with_a_supply_input(name, model, supply_drop_log):
+    b = supply_drop_log.block
+    assert b.supply is not None and np.nanmin(b.supply) < model.p_supply - 9e4
+    gen = _make(name, model, supply_drop_log)
+    batch = gen.run(b)
+    gen.reset(b)
+    step = gen.step
+    takes_supply = "supply" in step.__code__.co_varnames
+    online = np.array([step(b.u_open[k], b.Y[k], bool(b.mask[k]), b.supply[k]) if takes_supply else
+                       step(b.u_open[k], b.Y[k], bool(b.mask[k])) for k in range(len(b.t))])
+    ok = np.isfinite(batch)
+    assert np.array_equal(np.isnan(batch), np.isnan(online))
+    np.testing.assert_allclose(online[ok], batch[ok], rtol=1e-8, atol=1e-9)
+
+
+def test_the_filter_takes_the_logged_supply_and_stays_quiet_through_a_supply_drop(model, supply_drop_log):
+    # With the supply as its input the filter explains the slower filling; with the rig's fixed
+    # supply (the log's channel ignored) the pressure residuals respond to the drop.
+    b = supply_drop_log.block
+    gen = REGISTRY["kalman"](model, supply_drop_log.dt, b.present)
+    after = (b.t > 4.5) & ~b.mask
+    before = (b.t > 1.0) & (b.t < 4.0) & ~b.mask
+    used = gen.run(b)
+    blind = gen.run(Block(b.t, b.u_open, b.Y, b.mask))  # supply=None
+    p = [gen.residual_names.index("kalman.pressure_p"), gen.residual_names.index("kalman.pressure_n")]
+    rms = lambda x, sel: float(np.sqrt(np.nanmean(x[sel][:, p] ** 2)))  # noqa: E731
+    assert rms(used, after) < 1.5 * rms(used, before)
+    assert rms(blind, after) > 2.0 * rms(used, after)
+    # Before the drop the logged supply is the rig's plus sensor noise: about the same residuals.
+    assert rms(used, before) == pytest.approx(rms(blind, before), rel=0.1)

@@ -34,7 +34,8 @@ import math
 import numpy as np
 from numba import njit
 
-from ..model.actuator import F_FRICTION, F_GAIN, P_AREA_N, P_AREA_P, P_LOAD_SLOPE, P_MASS, P_TAU, P_VISC
+from ..model.actuator import (F_FRICTION, F_GAIN, F_SUPPLY_DROP, P_AREA_N, P_AREA_P, P_LOAD_SLOPE, P_MASS, P_PS, P_TAU,
+                              P_VISC)
 from ..model.linear import force_balance, jacobian
 from .lpv import NZ, _matmul, clamp, continuous, discretise_ws, expm_phi_apply5, reversal_variance, substeps
 
@@ -110,13 +111,13 @@ def _accel_row(z, P, F, F0, hyp_kind, hyp_index, Fp, H, row):
     (lpv.measure), the force balance's row of model.linear.jacobian computed alone (no flows)."""
     n = z.shape[0]
     v = z[3]
-    yhat, dcoul = force_balance(z[0], z[1], z[2], v, P, F)
+    yhat, dcoul, dfp = force_balance(z[0], z[1], z[2], v, P, F)
     damping = P[P_VISC]
     damping += dcoul  # the Coulomb-Stribeck term's slope
     damping *= F[F_FRICTION]
     im = 1.0 / P[P_MASS]
-    H[row, 0] = P[P_AREA_P] * im
-    H[row, 1] = -P[P_AREA_N] * im
+    H[row, 0] = (P[P_AREA_P] - F[F_FRICTION] * dfp) * im  # the seal friction's growth with pressure
+    H[row, 1] = (-P[P_AREA_N] - F[F_FRICTION] * dfp) * im
     H[row, 2] = P[P_LOAD_SLOPE] * im  # the load's position slope k_L / M
     H[row, 3] = -damping * im
     H[row, 4] = 0.0
@@ -227,11 +228,12 @@ def _propagate(Pk, Ad, q, dt, tmp, nz):
 
 
 @njit(cache=True)
-def _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_index, half_range,
+def _run_general(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, hyp_kind, hyp_index, half_range,
                  innov, svar, nis, loglik, zs, z, Pk):
     """Any state size and hypothesis: the filter loop with every buffer allocated once."""
     n = Y.shape[0]
     nz = z.shape[0]
+    F0 = F0_rig.copy()  # this sample's plant-fault vector: the measured supply enters as a drop
     A = np.empty((nz, nz))
     f = np.empty(nz)
     F = np.empty(F0.shape[0])
@@ -258,6 +260,7 @@ def _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_in
     qk = np.empty(nz)
     rk = r.copy()
     for k in range(n):
+        _supply_into(F0_rig, supply, k, P, F0)
         for i in range(nz):
             zs[k, i] = z[i]
         if not mask[k]:
@@ -304,11 +307,11 @@ def _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_in
             clamp(z, P)
             _flow_noise(q, rel_p, step[0] / h, step[1] / h, h, qk, nz)
             _propagate(Pk, Ad, qk, h, tmp, nz)
-            Pk[3, 3] += reversal_variance(v0, z[3], P, F, h)
+            Pk[3, 3] += reversal_variance(v0, z[3], P, F, h, z[0] + z[1])
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis, loglik, zs, z, Pk):
+def _run_nominal(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, innov, svar, nis, loglik, zs, z, Pk):
     """The five-state filter without a hypothesis: `_run_general`'s steps with fixed sizes,
     H's unit rows as indices, lpv.continuous and lpv.discretise written out around the
     Jacobian and expm_phi_apply5 (the unit ratios s_j / s_i precomputed).
@@ -317,6 +320,9 @@ def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis
     inf/NaN instead of raising, as nowhere here divides by a zero a valid rig can produce);
     neither changes how NaN (a missing sample) propagates or is tested."""
     n = Y.shape[0]
+    has_supply = supply.shape[0] > 0
+    # this sample's plant-fault vector: the measured supply enters as a drop (else the rig's, untouched)
+    F0 = F0_rig.copy() if has_supply else F0_rig
     A4 = np.empty((4, 4))
     dfds = np.empty(4)
     f4 = np.empty(4)
@@ -342,6 +348,8 @@ def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis
     qk = np.empty(NZ)
     ra = r[3]
     for k in range(n):
+        if has_supply:
+            _supply_into(F0_rig, supply, k, P, F0)
         for i in range(NZ):
             zs[k, i] = z[i]
         if not mask[k]:
@@ -417,7 +425,7 @@ def _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis
                     Ad[i, j] = E[i, j] * Ri[i, j]
             _flow_noise(q, rel_p, g[0] * scale[0], g[1] * scale[1], h, qk, NZ)
             _propagate5(Pk, Ad, qk, h, tmp)
-            Pk[3, 3] += reversal_variance(v0, z[3], P, F0, h)
+            Pk[3, 3] += reversal_variance(v0, z[3], P, F0, h, z[0] + z[1])
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
@@ -472,9 +480,31 @@ def _propagate5(Pk, Ad, q, dt, tmp):
         Pk[i, i] += 0.5 * q[i] * dt
 
 
+@njit(cache=True, inline="always")
+def _supply_into(F0_rig, supply, k, P, F0):
+    """F0 for sample k: the rig's plant faults, and a logged supply pressure as the model's
+    supply input (a drop of P_s(rig) - P_s(measured) in eq. 1's upstream pressure, where the
+    flows use P[P_PS] - F[F_SUPPLY_DROP]); the rig's supply where none is logged (NaN)."""
+    F0[F_SUPPLY_DROP] = F0_rig[F_SUPPLY_DROP]
+    if supply.shape[0] > 0:
+        ps = supply[k]
+        if np.isfinite(ps):
+            F0[F_SUPPLY_DROP] = F0_rig[F_SUPPLY_DROP] + P[P_PS] - ps
+
+
 @njit(cache=True)
 def ekf_run(u_open, Y, used, mask, P, F0, q, r, z0, P0, dt, scale, hyp_kind=0, hyp_index=-1, half_range=5.0):
-    """Run the filter over a block. Y is (n, 4) in lpv.SENSORS order, NaN where missing.
+    """`ekf_run_inputs` with the rig's supply pressure throughout (no supply input)."""
+    return ekf_run_inputs(u_open, np.empty(0), Y, used, mask, P, F0, q, r, z0, P0, dt, scale, hyp_kind, hyp_index,
+                          half_range)
+
+
+@njit(cache=True)
+def ekf_run_inputs(u_open, supply, Y, used, mask, P, F0, q, r, z0, P0, dt, scale, hyp_kind=0, hyp_index=-1,
+                   half_range=5.0):
+    """Run the filter over a block. Y is (n, 4) in lpv.SENSORS order, NaN where missing;
+    ``supply`` (n,) the logged supply pressure (Pa abs) as a per-sample input, NaN where
+    missing, or empty for the rig's (`ekf_run`).
 
     ``used`` (4,) selects the channels the filter may use; ``mask`` (n,) skips updates
     (end stops, gaps). ``z0``/``P0`` carry any hypothesis states after the five model
@@ -492,8 +522,8 @@ def ekf_run(u_open, Y, used, mask, P, F0, q, r, z0, P0, dt, scale, hyp_kind=0, h
     z = z0.copy()
     Pk = P0.copy()
     if nz == NZ and hyp_kind == HYP_NONE:
-        _run_nominal(u_open, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis, loglik, zs, z, Pk)
+        _run_nominal(u_open, supply, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis, loglik, zs, z, Pk)
     else:
-        _run_general(u_open, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_index, half_range,
+        _run_general(u_open, supply, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_index, half_range,
                      innov, svar, nis, loglik, zs, z, Pk)
     return innov, svar, nis, loglik, zs, z, Pk

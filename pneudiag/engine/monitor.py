@@ -44,6 +44,7 @@ from .generator import Block
 from .lpv import SENSORS
 from .result import ActuatorResult, Finding, Traces
 from .stages import WARMUP_S
+from .supply import SupplyDrop
 
 GAP_FACTOR = 1.5  # as io.read's default: an interval this many dt long skipped at least one sample
 NEAR_S = 0.5  # crossings this soon after the first are reported with it (Finding.residuals)
@@ -58,8 +59,9 @@ ARMED, ISOLATING, LATCHED = "armed", "isolating", "latched"
 class History:
     """Ring buffer of the last ``cap`` samples (t, u_open, Y, mask, prior states), absolute indices."""
 
-    def __init__(self, cap: int, nz: int):
+    def __init__(self, cap: int, nz: int, has_supply: bool = False):
         self.cap = cap
+        self.supply = np.full(cap, np.nan) if has_supply else None  # the logged supply, the model's input
         self.t = np.empty(cap)
         self.u = np.empty(cap)
         self.Y = np.empty((cap, 4))
@@ -71,17 +73,20 @@ class History:
     def oldest(self) -> int:
         return max(0, self.end - self.cap)
 
-    def append(self, t, u, Y, mask, zs) -> None:
+    def append(self, t, u, Y, mask, zs, supply=None) -> None:
         n = len(t)
         assert n <= self.cap
         idx = np.arange(self.end, self.end + n) % self.cap
         self.t[idx], self.u[idx], self.Y[idx], self.mask[idx], self.zs[idx] = t, u, Y, mask, zs
+        if self.supply is not None:
+            self.supply[idx] = supply
         self.end += n
 
     def slice(self, a: int, b: int):
         a = max(a, self.oldest)
         idx = np.arange(a, b) % self.cap
-        return a, Block(self.t[idx], self.u[idx], self.Y[idx], self.mask[idx]), self.zs[idx]
+        supply = None if self.supply is None else self.supply[idx]
+        return a, Block(self.t[idx], self.u[idx], self.Y[idx], self.mask[idx], supply), self.zs[idx]
 
 
 @dataclass
@@ -110,6 +115,10 @@ class Monitor:
         self.lookback_s = lookback_s
         self.present = np.array([ch in self.signal_channels for ch in SENSORS])
         self.plaus = Plausibility()
+        # A logged supply is the model's input, and a drop of it is read off the channel (engine.supply).
+        self.has_supply = "supply_pressure" in self.signal_channels
+        self.supply_drop = (SupplyDrop(self.model.p_supply, self.model.p_atm, diagnoser.rig.sensors.pressure_noise_Pa)
+                            if self.has_supply else None)
         self._pending: list[tuple[np.ndarray, dict]] = []  # held until WARMUP_S has arrived
         self.started = False
         self.dt = float("nan")
@@ -181,7 +190,7 @@ class Monitor:
         u, Y = engine_arrays({k: v[: j + 1] for k, v in sig.items()}, j + 1, self.model, self.null)
         self.stage.start(Block(t[: j + 1], u, Y, np.zeros(j + 1, dtype=bool)))
         self.cap = int(self.lookback_s / self.dt) + 1
-        self.hist = History(self.cap, len(self.stage.z))
+        self.hist = History(self.cap, len(self.stage.z), self.has_supply)
         self.iso_n = int(self.diag.rules.settings.isolation_window_s / self.dt)
         self.near_n = int(NEAR_S / self.dt)
         self.back_n = max(int(self.diag.rules.settings.pre_onset_s / self.dt), int(BASELINE_S / self.dt))
@@ -227,9 +236,12 @@ class Monitor:
             self._restart_pending = False
         mask = self.masker.push(t, sig.get("position"), Y)
         self.plaus.push(sig, self.model.p_atm)
-        x, zs, _, _ = self.stage.push(Block(t, u, Y, mask))
+        supply = sig.get("supply_pressure") if self.has_supply else None
+        x, zs, _, _ = self.stage.push(Block(t, u, Y, mask, supply))
+        if self.supply_drop is not None:
+            self.supply_drop.push(t, supply)
         k0 = self.n
-        self.hist.append(t, u, Y, mask, zs)
+        self.hist.append(t, u, Y, mask, zs, supply)
         self.n += n
         self.t_end = float(t[-1])
         if self.keep_traces:
@@ -378,6 +390,12 @@ class Monitor:
                              "the model-error map is held at its edge; calibrating on healthy logs of this kind of run "
                              "(`pneudiag fit`) makes the verdict firmer")
         res.notes += self.notes
+        if "velocity" in self.signal_channels:
+            res.notes.append("the velocity channel is read but not used: the observers estimate the velocity from "
+                             "position, pressures and acceleration")
+        if self.has_supply:
+            res.cannot_detect.append("sensor/supply_pressure/* (bias, drift, gain, stuck, noise, dropout): the logged supply "
+                                     "is the model's input; a fault of its sensor reads as a change of the supply")
         if self.out_of_order:
             res.notes.append(f"{self.out_of_order} samples dropped: their time was not after the sample before")
         if self.gaps:
@@ -400,6 +418,9 @@ class Monitor:
             res.status, res.error = "error", why
         elif self.findings:
             res.status, res.faults = "faulty", list(self.findings)
+        drop = self.supply_drop.close() if self.supply_drop is not None else None
+        if drop is not None and res.status != "error":  # a measured supply drop, first
+            res.status, res.faults = "faulty", [drop] + res.faults
         return res
 
     def _build_traces(self) -> Traces:

@@ -68,6 +68,11 @@ def engine_arrays(signals, n: int, model: ActuatorModel, null: float) -> tuple[n
     return u_open, Y
 
 
+def supply_input(signals) -> np.ndarray | None:
+    """A logged supply pressure, the model's per-sample supply input (engine.supply), or None."""
+    return np.asarray(signals["supply_pressure"], float) if "supply_pressure" in signals else None
+
+
 def prepare(act: ActuatorLog, model: ActuatorModel, null_v: float | None = None) -> Prepared:
     """SI arrays in the engine's layout, the commanded spool opening, and where to trust the model
     (the causal mask of engine.stages, as `watch` and `analyze` compute it)."""
@@ -80,7 +85,7 @@ def prepare(act: ActuatorLog, model: ActuatorModel, null_v: float | None = None)
     masker.restart(float(t[0]) if n else 0.0, after_gap=False)
     mask = masker.push(t, act["position"] if act.has("position") else None, Y)
     channels = [ch for ch in ("valve_cmd",) + SENSORS if act.has(ch)]
-    return Prepared(Block(t, u_open, Y, mask), dt, channels, masker.reasons(n), null)
+    return Prepared(Block(t, u_open, Y, mask, supply_input(act.signals)), dt, channels, masker.reasons(n), null)
 
 
 def plausibility_notes(act: ActuatorLog, model: ActuatorModel) -> list[str]:
