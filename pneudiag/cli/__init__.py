@@ -19,7 +19,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 from .app import app  # noqa: E402
 
 # Importing the command modules registers them on ``app``.
-from . import fit_cmd, analyze_cmd, pending_cmds, simulate_cmd, validate_cmd  # noqa: E402,F401  (CONTRACT §4 order)
+from . import fit_cmd, analyze_cmd, pending_cmds, report_cmd, simulate_cmd, validate_cmd  # noqa: E402,F401  (CONTRACT §4 order)
 
 
 def main() -> None:

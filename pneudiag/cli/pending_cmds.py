@@ -9,7 +9,6 @@ from .app import app, guarded
 
 _PENDING = {
     "watch": "diagnose a live stream: pneudiag watch [SOURCE] [--rig] [--format text|jsonl]",
-    "report": "batch health reports over many logs: pneudiag report PATH... [--out DIR] [--history DB]",
 }
 
 
