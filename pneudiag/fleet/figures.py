@@ -110,7 +110,7 @@ def _panel(ax, ih: IndicatorHealth, horizon_days: float, repairs) -> None:
             ax.axhline(sign * ih.alarm_size, color=ALARM_COLOUR, lw=1.0, ls="--")
     for r in repairs:
         ax.axvline(_dates(r)[0], color="0.3", ls="--", lw=0.8)
-    ax.set_title(f"{ind.label} [{ind.unit}]" + ("" if show_alarm else f"  · alarm at {ih.alarm_size:.3g}"), fontsize=8.5)
+    ax.set_title(f"{ind.label} [{ind.unit.replace('^2', '²')}]" + ("" if show_alarm else f"  · alarm at {ih.alarm_size:.3g}"), fontsize=8.5)
     _date_axis(ax)
     ax.set_xlim(_dates(t.min() - 0.02 * max(t_end - t.min(), DAY_S))[0], _dates(t_end)[0])
 
@@ -122,7 +122,8 @@ def indicators_figure(a: ActuatorHealth, horizon_days: float, ncols: int = 3) ->
         return None
     nrows = math.ceil(len(inds) / ncols)
     with rc_context(_RC):
-        fig = Figure(figsize=(9.0, 2.0 * nrows + 0.45), dpi=DPI)
+        height = 2.0 * nrows + 0.75
+        fig = Figure(figsize=(9.0, height), dpi=DPI)
         axes = fig.subplots(nrows, ncols, squeeze=False)
         for ax, ih in zip(axes.ravel(), inds):
             _panel(ax, ih, horizon_days, a.repairs)
@@ -135,6 +136,6 @@ def indicators_figure(a: ActuatorHealth, horizon_days: float, ncols: int = 3) ->
         labels = ["per log (±1σ)", "not in the trend (before a repair, or another fault explained the log)",
                   "trend (weighted LSQ)", f"forecast, {100 * INTERVAL:.0f} % band", "alarm size"]
         fig.legend(handles, labels, loc="upper left", ncols=3, frameon=False, bbox_to_anchor=(0.01, 1.0))
-        fig.subplots_adjust(left=0.07, right=0.99, top=1 - 0.55 / (2.0 * nrows + 0.45), bottom=0.06 / nrows,
-                            hspace=0.55, wspace=0.28)
+        fig.subplots_adjust(left=0.07, right=0.99, top=1 - 0.8 / height, bottom=0.3 / height,
+                            hspace=0.6, wspace=0.28)
         return _png(fig)

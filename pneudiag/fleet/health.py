@@ -142,9 +142,11 @@ def _statement(ih: IndicatorHealth) -> str:
     if tr is None:
         n = int(ih.in_trend.sum())
         conf = int(ih.confounded.sum())
+        if conf and n == 0:
+            return f"{ind.label}: not tracked, another fault explains every log since the last repair"
         why = f"{n} usable log{'s' if n != 1 else ''} since the last repair"
         if conf:
-            why += f"; {conf} log{'s are' if conf != 1 else ' is'} explained by another fault and left out"
+            why += f", {conf} more explained by another fault"
         return f"{ind.label}: no trend yet ({why}; a trend needs {MIN_POINTS})"
     slope = f"{_fmt_value(tr.slope_per_week)} ± {_fmt_value(tr.slope_std_per_week)} {ind.unit} per week"
     if not tr.significant:

@@ -141,10 +141,12 @@ class History:
                 self.db.executemany("INSERT INTO indicators VALUES (?,?,?,?,?,?)",
                                     [(log_id, name, n, v, s if s == s else None, int(c)) for n, v, s, c in a.indicators])
 
-    def rename(self, content_hash: str, path: str) -> None:
-        """The latest name a known content was seen under."""
+    def rename(self, seen: dict[str, str]) -> None:
+        """Record the name each known content (hash -> path) was last seen under."""
         with self.db:
-            self.db.execute("UPDATE logs SET file=? WHERE content_hash=? AND file<>?", (path, content_hash, path))
+            self.db.execute("BEGIN")
+            self.db.executemany("UPDATE logs SET file=? WHERE content_hash=? AND file<>?",
+                                [(p, h, p) for h, p in seen.items()])
 
     def current_logs(self, config_hash: str) -> list[StoredLog]:
         """One analysis per content: the one with ``config_hash`` where there is one, else the newest.

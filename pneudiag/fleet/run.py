@@ -60,6 +60,7 @@ def plan(paths: list[str], history: History, config: ReportConfig, since: float 
         jobs.append(Job(f.path, h, f.size, f.mtime))
     if new_hashes:
         history.remember_hashes(new_hashes)
+    history.rename(seen)
     known = history.known(config.config_hash)
     todo = [j for j in jobs if j.content_hash not in known]
     stats = {"found": len(found) + skipped_old, "distinct": len(jobs), "already_analysed": len(jobs) - len(todo),

@@ -98,8 +98,8 @@ def run_dask(jobs: list[Job], config: ReportConfig, address: str, *, send_data: 
         n_workers = max(1, len(workers))
         cfg_future = client.scatter(config, broadcast=True, hash=False)
         pending = iter(jobs)
-        seq = as_completed(with_results=False)
         by_future = {}
+        started = []
 
         def submit_next() -> bool:
             """Submit the next log that can be read; False when none is left."""
@@ -113,7 +113,7 @@ def run_dask(jobs: list[Job], config: ReportConfig, address: str, *, send_data: 
                 fut = client.submit(analyse, job, cfg_future, retries=retries, pure=False,
                                     key=f"pneudiag-analyse-{job.content_hash}-{config.config_hash}")
                 by_future[fut.key] = job
-                seq.add(fut)
+                started.append(fut)
                 return True
             return False
 
@@ -123,6 +123,10 @@ def run_dask(jobs: list[Job], config: ReportConfig, address: str, *, send_data: 
                 break
         while failed:
             yield failed.pop()
+        if not started:
+            return
+        seq = as_completed(started, loop=client.loop)
+        started.clear()
         for fut in seq:
             job = by_future.pop(fut.key)
             try:
@@ -131,7 +135,8 @@ def run_dask(jobs: list[Job], config: ReportConfig, address: str, *, send_data: 
                 rec = _failed(job, config, f"worker failed: {type(exc).__name__}: {exc}")
             fut.release()
             yield rec
-            submit_next()
+            if submit_next():
+                seq.add(started.pop())
             while failed:
                 yield failed.pop()
     finally:
