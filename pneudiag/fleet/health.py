@@ -18,7 +18,7 @@ from .config import ReportConfig
 from .history import History, StoredLog
 from .indicators import BY_NAME, INDICATORS, Indicator, default_alarm_sizes
 from .tasks import ActuatorRecord
-from .trends import DAY_S, INTERVAL, MIN_POINTS, WEEK_S, TimeToAlarm, Trend, fit_trend, time_to_alarm
+from .trends import ALPHA, DAY_S, INTERVAL, MIN_POINTS, WEEK_S, TimeToAlarm, Trend, fit_trend, time_to_alarm
 
 SCHEMA = "pneudiag.health/1"
 DEFAULT_HORIZON_DAYS = 14.0
@@ -164,6 +164,17 @@ def _statement(ih: IndicatorHealth) -> str:
                    f"{fmt_duration(t.median_s, t.low_s, t.high_s)} ({pct} interval)")
 
 
+def holm(indicators: list[IndicatorHealth], alpha: float = ALPHA) -> None:
+    """Holm's step-down test over an actuator's trends: the chance that a healthy actuator shows
+    any "significant" trend stays at ``alpha`` (5 %), not 1 - 0.95^11 = 43 % for 11 indicators."""
+    tested = sorted((ih for ih in indicators if ih.trend is not None), key=lambda ih: ih.trend.p_value)
+    m = len(tested)
+    rejecting = True
+    for k, ih in enumerate(tested):
+        rejecting = rejecting and ih.trend.p_value < alpha / (m - k)
+        ih.trend.significant = rejecting
+
+
 def build(history: History, config: ReportConfig, *, alarm_sizes: dict[str, float] | None = None,
           horizon_days: float = DEFAULT_HORIZON_DAYS, since: float | None = None,
           seen_hashes: set[str] | None = None) -> "FleetHealth":
@@ -197,10 +208,12 @@ def build(history: History, config: ReportConfig, *, alarm_sizes: dict[str, floa
                                  confounded)
             m = ih.in_trend
             ih.trend = fit_trend(times[m], ih.values[m], ih.stds[m])
-            if ih.trend is not None and ih.trend.significant:
-                ih.tta = time_to_alarm(ih.trend, ih.alarm_size, ind.two_sided, rng)
-            ih.statement = _statement(ih)
             ah.indicators.append(ih)
+        holm(ah.indicators)
+        for ih in ah.indicators:
+            if ih.trend is not None and ih.trend.significant:
+                ih.tta = time_to_alarm(ih.trend, ih.alarm_size, ih.indicator.two_sided, rng)
+            ih.statement = _statement(ih)
         soon = [ih.forecast_s for ih in ah.indicators if ih.forecast_s is not None]
         ah.soonest_s = min(soon) if soon else math.inf
         latest = ah.latest.rec.verdict

@@ -94,10 +94,12 @@ def default_alarm_sizes(rig: Rig) -> dict[str, float]:
 
 # Single-fault assumption: each indicator is fitted as the only fault. When one of them explains
 # the log far better than the healthy model (a penalised log-likelihood gain above this), the
-# others are sized under a wrong model (a chamber-p leak shows as a null shift, a position bias,
-# ...): they are stored flagged "confounded" and left out of trends. On the seed rig a healthy
-# 20 s window gives gains below 0 (the BIC penalty) and a 0.01 mm^2 leak about 100.
-CONFOUNDING_GAIN = 50.0
+# others are sized under a wrong model (a chamber-p leak shows as an internal leak, a null
+# shift, ...): they are stored flagged "confounded" and left out of trends. On the seed rig's
+# simulated 25 s logs (20 s window) the largest gain of any indicator on a healthy log was 60
+# (48 healthy logs, benchmarks/report.py forecast); a 0.01 mm^2 chamber-p leak gains 583, and
+# drags the internal leak (363) and the null shift (324) along with it.
+CONFOUNDING_GAIN = 200.0
 
 
 @dataclass

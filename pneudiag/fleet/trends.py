@@ -5,7 +5,9 @@ indicator's standard deviation on log i), t_ref the latest log. The filters' sig
 only the noise within one log; log-to-log scatter (operating conditions, temperature) is
 usually larger, so the parameter covariance (X' W X)^-1 is scaled by the reduced chi-square
 when it exceeds 1 (Birge ratio). The slope is significant when its two-sided t test against
-zero (n - 2 degrees of freedom) gives p < ``alpha`` (0.05); otherwise no date is given.
+zero (n - 2 degrees of freedom) gives p < ``alpha`` (0.05); otherwise no date is given. Across
+one actuator's indicators the fleet report applies Holm's correction (health.holm), so that
+a healthy actuator shows a spurious trend in 5 % of reports, not in 43 %.
 
 Time to alarm: the trend line reaches the alarm size L at t* = t_ref + (L - a) / b. Its
 interval comes from Monte Carlo over (a, b) drawn from the fitted multivariate t distribution
