@@ -165,8 +165,10 @@ def test_indicators_size_a_chamber_leak_and_flag_the_others(diagnoser):
     leak = ms["leak_p"]
     assert leak.value == pytest.approx(0.05, abs=0.005) and 0 < leak.std < 0.01
     assert not leak.confounded
-    assert all(m.confounded for k, m in ms.items() if k != "leak_p")  # sized under a wrong model
-    assert "leak in chamber p explains this log" in notes[0]
+    # the fits that absorb part of the leak are left out of trends; those that explain nothing stay
+    assert ms["leak_piston"].confounded and ms["valve_null_shift"].confounded
+    assert not ms["leak_n"].confounded and abs(ms["leak_n"].value) < 0.005
+    assert "leak in chamber p explains this log best" in notes[0]
 
 
 def test_indicators_of_a_healthy_log_are_near_zero(diagnoser):

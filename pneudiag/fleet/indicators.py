@@ -92,14 +92,17 @@ def default_alarm_sizes(rig: Rig) -> dict[str, float]:
     }
 
 
-# Single-fault assumption: each indicator is fitted as the only fault. When one of them explains
-# the log far better than the healthy model (a penalised log-likelihood gain above this), the
-# others are sized under a wrong model (a chamber-p leak shows as an internal leak, a null
-# shift, ...): they are stored flagged "confounded" and left out of trends. On the seed rig's
-# simulated 25 s logs (20 s window) the largest gain of any indicator on a healthy log was 60
-# (48 healthy logs, benchmarks/report.py forecast); a 0.01 mm^2 chamber-p leak gains 583, and
-# drags the internal leak (363) and the null shift (324) along with it.
-CONFOUNDING_GAIN = 200.0
+# Single-fault assumption: each indicator is fitted as the only fault. When a fault is present,
+# the fits of the other indicators absorb part of it (a chamber-p leak of 0.08 mm^2 shows as an
+# internal leak, a null shift and a 2 mm position bias, each with a log-likelihood gain over
+# 1000, though less than the leak's 25 000). An indicator that itself explains the log (a
+# penalised log-likelihood gain above CONFOUNDING_GAIN) while another explains it better is
+# stored flagged "confounded" and left out of trends; one that explains nothing (gain below it)
+# still measures its own fault's size near zero and stays in. Measured on the seed rig's
+# simulated 25 s logs (20 s window): a 0.01 mm^2 chamber-p leak gains 583 and drags the internal
+# leak (363) and the null shift (324) along; on healthy logs the friction fit alone reached 60,
+# 380 and 849 in 3 of 24 logs (model mismatch at the Coulomb knee), with the others below 100.
+CONFOUNDING_GAIN = 100.0
 
 
 @dataclass
@@ -148,11 +151,13 @@ def fit_indicators(diagnoser: Diagnoser, act: ActuatorLog, null_v: float | None,
         out.append(Measurement(ind.name, fit.theta / ind.display_scale, std / ind.display_scale, float(fit.score)))
     if out:
         best = max(out, key=lambda m: m.gain if math.isfinite(m.gain) else -math.inf)
-        if best.gain > CONFOUNDING_GAIN:
-            for m in out:
-                m.confounded = m is not best
-            notes.append(f"{BY_NAME[best.indicator].label} explains this log far better than the healthy model "
-                         f"(log-likelihood gain {best.gain:.0f}); the other indicators are left out of its trends")
+        dragged = [m for m in out if m is not best and m.gain > CONFOUNDING_GAIN]
+        for m in dragged:
+            m.confounded = True
+        if dragged:
+            notes.append(f"{BY_NAME[best.indicator].label} explains this log best (log-likelihood gain {best.gain:.0f}); "
+                         + ", ".join(BY_NAME[m.indicator].label for m in dragged)
+                         + " absorb part of it and are left out of their trends")
     return out, notes
 
 
