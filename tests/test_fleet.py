@@ -211,3 +211,25 @@ def test_configuration_hash_changes_with_rig_and_rules_not_with_rules_path(tmp_p
     heavier = Rig().with_(load=Load(moving_mass_kg=2.0))
     assert ReportConfig(heavier, {}, load_rules(None)).config_hash != base.config_hash
     assert ReportConfig(Rig(), {"axis-3": heavier}, load_rules(None)).config_hash != base.config_hash
+
+
+def test_task_uses_the_actuators_own_rig_and_never_raises_on_a_bad_file(tmp_path):
+    from pneudiag.fleet.tasks import Job, analyse
+    from pneudiag.io import write_log
+    from pneudiag.model.params import Rig
+
+    log, _ = simulate(Rig(), SimConfig(profile="track", duration_s=4.0, actuators=2, seed=2))
+    path = tmp_path / "two.csv"
+    write_log(log, path)
+    cfg = ReportConfig(Rig(), {"axis-2": Rig(name="other")}, load_rules(None), indicator_window_s=3.0)
+    rec = analyse(Job(str(path), "h", path.stat().st_size, path.stat().st_mtime), cfg)
+    assert rec.status == "ok" and rec.time_source == "mtime"
+    assert [(a.actuator, a.rig_name) for a in rec.actuators] == [("axis-1", "seed"), ("axis-2", "other")]
+    assert all(a.indicators for a in rec.actuators)
+    bad = tmp_path / "bad.parquet"
+    bad.write_bytes(b"PAR1 this is not parquet")
+    rec = analyse(Job(str(bad), "b", 10, 0.0), cfg)
+    assert rec.status == "unreadable" and rec.error and not rec.actuators
+    rec = analyse(Job(str(tmp_path / "gone.csv"), "g", 10, 0.0, data=b"time[s],position[mm]\n0,1\nx,2\n"), cfg)
+    # bytes sent to a remote worker: the message names the row, not the worker's temporary copy
+    assert rec.status == "unreadable" and "not a number" in rec.error and "pneudiag-" not in rec.error

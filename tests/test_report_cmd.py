@@ -171,8 +171,7 @@ def test_second_run_on_a_locked_history_says_so_and_exits_cleanly(fleet, tmp_pat
     assert not (out / "health.json").exists()
 
 
-def test_exit_codes_healthy_and_unreadable(local_run, fleet, tmp_path):
-    shutil.copy(local_run[1] / "history.sqlite", tmp_path / "h.sqlite")  # the logs are analysed already
+def test_exit_codes_healthy_and_unreadable(fleet, tmp_path):
     healthy = tmp_path / "healthy"
     healthy.mkdir()
     for f in ("axis-2_w0.csv", "axis-2_w1.csv"):
@@ -242,7 +241,7 @@ def dask_cluster(tmp_path_factory):
                 [sys.executable, "-m", "distributed.cli.dask_worker", f"tcp://127.0.0.1:{port}", "--nthreads", "1",
                  "--host", "127.0.0.1", "--no-dashboard", "--name", f"w{i}"],
                 stdout=open(logs / f"worker{i}.log", "w"), stderr=subprocess.STDOUT, env=env))
-        yield f"tcp://127.0.0.1:{port}"
+        yield f"tcp://127.0.0.1:{port}", workers
     finally:
         for p in workers + [sched]:
             p.terminate()
@@ -254,13 +253,35 @@ def dask_cluster(tmp_path_factory):
 
 
 def test_dask_cluster_gives_the_same_report_as_local(dask_cluster, local_run, fleet, tmp_path):
+    address, _ = dask_cluster
     _, local_out = local_run
     out = tmp_path / "out"
-    res = _report([fleet, "--out", out, "--scheduler", dask_cluster, *FAST])
+    res = _report([fleet, "--out", out, "--scheduler", address, *FAST])
     assert res.exit_code == 1, res.output
     doc = _load(out)
-    assert doc["run"]["runner"] == f"dask {dask_cluster}" and doc["run"]["analysed"] == 8
+    assert doc["run"]["runner"] == f"dask {address}" and doc["run"]["analysed"] == 8
     assert _comparable(doc) == _comparable(_load(local_out))
     # and its history skips them next time, as a local one does
-    res = _report([fleet, "--out", out, "--scheduler", dask_cluster, *FAST])
+    res = _report([fleet, "--out", out, "--scheduler", address, *FAST])
     assert "0 logs analysed, 8 already in the history" in res.output
+
+
+def test_a_lost_workers_tasks_are_retried(dask_cluster, fleet, tmp_path):
+    """Kill a worker (SIGKILL) as the first result arrives: the other one finishes every log.
+    Runs last: it leaves the cluster with one worker."""
+    address, workers = dask_cluster
+    cfg = ReportConfig(Rig(), {}, load_rules(None), indicator_window_s=3.0)
+
+    class KillOne(Progress):
+        killed = False
+
+        def advance(self, rec):
+            if not self.killed:
+                workers[0].kill()
+                self.killed = True
+
+    with History(tmp_path / "h.sqlite") as h:
+        health = run_report([str(fleet)], h, cfg, RunOptions(scheduler=address), KillOne())
+        assert workers[0].wait(timeout=10) != 0
+        assert health.run["analysed"] == 8 and len(h.known(cfg.config_hash)) == 8
+        assert not any("worker failed" in (l.error or "") for l in h.current_logs(cfg.config_hash))

@@ -114,7 +114,7 @@ def report_command(
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run on a dask.distributed cluster: tcp://HOST:8786."),
     shared_files: bool = typer.Option(False, "--shared-files", help="Dask: workers read the logs by path (a shared file system) instead of receiving their bytes."),
     horizon: float = typer.Option(14.0, "--horizon", help="Exit 1 when an indicator is forecast to reach its alarm size within this many days."),
-    limits: Optional[Path] = typer.Option(None, "--limits", help="Alarm sizes: TOML [alarm] indicator = size (display unit). Default: the benchmarked nominal fault sizes.", dir_okay=False),
+    limits: Optional[Path] = typer.Option(None, "--limits", help="Alarm sizes: TOML \\[alarm] indicator = size (display unit). Default: the benchmarked nominal fault sizes.", dir_okay=False),
     repaired: Optional[str] = typer.Option(None, "--repaired", metavar="ACTUATOR", help="Record a repair of ACTUATOR (trends restart after it)."),
     at: Optional[str] = typer.Option(None, "--at", help="With --repaired: when (ISO 8601; default now)."),
     note: Optional[str] = typer.Option(None, "--note", help="With --repaired: what was done."),

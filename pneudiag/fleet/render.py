@@ -47,20 +47,27 @@ def _fault_label(f: dict) -> str:
     return f"{f['class']}/{f['component']}/{f['kind']}" + (f" ({size:.3g} {unit})" if isinstance(size, (int, float)) else "")
 
 
-def _headline(a: ActuatorHealth) -> str:
-    """The one line that says why the actuator is where it is in the list."""
-    latest = a.latest
-    if a.condition == "faulty":
-        return "latest log: " + "; ".join(_fault_label(f) for f in latest.rec.faults)
-    if a.condition == "error":
-        return f"latest log not analysable: {latest.rec.error}"
+def _forecast_text(a: ActuatorHealth) -> str | None:
     forecast = [ih for ih in a.indicators if ih.forecast_s is not None]
+    if not forecast:
+        return None
+    ih = min(forecast, key=lambda i: i.forecast_s)
+    t = ih.tta
+    if t.already:
+        return f"{ih.indicator.label} at its alarm size now"
+    return f"{ih.indicator.label} reaches its alarm size in ≈ {fmt_duration(t.median_s, t.low_s, t.high_s)}"
+
+
+def _headline(a: ActuatorHealth) -> str:
+    """The line that says why the actuator is where it is in the list."""
+    latest = a.latest
+    forecast = _forecast_text(a)
+    if a.condition == "faulty":
+        return "latest log: " + "; ".join(_fault_label(f) for f in latest.rec.faults) + (f"; {forecast}" if forecast else "")
+    if a.condition == "error":
+        return f"latest log not analysable: {latest.rec.error}" + (f"; {forecast}" if forecast else "")
     if forecast:
-        ih = min(forecast, key=lambda i: i.forecast_s)
-        t = ih.tta
-        if t.already:
-            return f"{ih.indicator.label} at its alarm size now"
-        return f"{ih.indicator.label}: alarm size in ≈ {fmt_duration(t.median_s, t.low_s, t.high_s)}"
+        return forecast
     trends = [ih for ih in a.indicators if ih.trend is not None and ih.trend.significant]
     if trends:
         return f"{len(trends)} significant trend{'s' if len(trends) > 1 else ''}, none heading for an alarm"
