@@ -77,6 +77,7 @@ class IndicatorHealth:
     trend: Trend | None = None
     tta: TimeToAlarm | None = None
     statement: str = ""
+    repaired: bool = False  # the actuator has a repair on record: trends start after it
 
     @property
     def forecast_s(self) -> float | None:
@@ -142,9 +143,10 @@ def _statement(ih: IndicatorHealth) -> str:
     if tr is None:
         n = int(ih.in_trend.sum())
         conf = int(ih.confounded.sum())
+        since = " since the last repair" if ih.repaired else ""
         if conf and n == 0:
-            return f"{ind.label}: not tracked, another fault explains every log since the last repair"
-        why = f"{n} usable log{'s' if n != 1 else ''} since the last repair"
+            return f"{ind.label}: not tracked, another fault explains every log{since}"
+        why = f"{n} usable log{'s' if n != 1 else ''}{since}"
         if conf:
             why += f", {conf} more explained by another fault"
         return f"{ind.label}: no trend yet ({why}; a trend needs {MIN_POINTS})"
@@ -205,7 +207,7 @@ def build(history: History, config: ReportConfig, *, alarm_sizes: dict[str, floa
             confounded = np.array([p[4] for p in pts], dtype=bool)
             ih = IndicatorHealth(ind, sizes[ind.name], times, np.array([p[1] for p in pts]),
                                  np.array([p[2] for p in pts]), [p[3] for p in pts], (times > last_repair) & ~confounded,
-                                 confounded)
+                                 confounded, repaired=bool(ah.repairs))
             m = ih.in_trend
             ih.trend = fit_trend(times[m], ih.values[m], ih.stds[m])
             ah.indicators.append(ih)

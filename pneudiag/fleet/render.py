@@ -15,7 +15,6 @@ from .. import __version__, atomic
 from ..engine.result import Alternative, Finding
 from ..report import json_safe
 from ..report.html import _CSS, _fault
-from .figures import indicators_figure, timeline_figure
 from .health import CONDITION_TEXT, ActuatorHealth, FleetHealth, IndicatorHealth, LogEntry, fmt_duration, iso
 from .trends import DAY_S
 
@@ -120,6 +119,8 @@ def _logs_table(entries: list[LogEntry], title: str) -> str:
 
 
 def _actuator_html(i: int, a: ActuatorHealth, horizon_days: float, figures: bool) -> str:
+    if figures:
+        from .figures import indicators_figure, timeline_figure  # matplotlib: only when drawing
     latest = a.latest
     out = [f'<section class="result {CONDITION_CLASS[a.condition]}" id="a{i}">',
            f'<h2>{_cond(a.condition)} <span>{esc(a.name)}</span> <span class="act">rig {esc(a.rig_name)} · '
