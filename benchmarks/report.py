@@ -2,6 +2,7 @@
 
     python benchmarks/report.py speed --logs 30        # --jobs 1, --jobs 2, a 2-worker dask cluster, rerun
     python benchmarks/report.py forecast --seeds 3     # 8 weekly logs, a growing leak and a healthy actuator
+    python benchmarks/report.py forecast --seeds 5 --first-seed 3   # more seeds
 
 speed: ``--distinct`` logs (default 10) of 60 s at 1 kHz are simulated (closed-loop moves,
 healthy, or with a small chamber leak every third one) and copied to ``--logs`` files whose
@@ -188,7 +189,7 @@ def forecast(args) -> dict:
 
     work = Path(args.work or tempfile.mkdtemp(prefix="pneudiag-forecast-"))
     rows = []
-    for seed in range(args.seeds):
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         folder = work / f"seed{seed}"
         shutil.rmtree(folder, ignore_errors=True)
         folder.mkdir(parents=True)
@@ -237,6 +238,7 @@ def main() -> None:
     s.add_argument("--work")
     f = sub.add_parser("forecast")
     f.add_argument("--seeds", type=int, default=3)
+    f.add_argument("--first-seed", type=int, default=0)
     f.add_argument("--duration", type=float, default=25.0)
     f.add_argument("--jobs", type=int, default=2)
     f.add_argument("--work")

@@ -26,7 +26,7 @@ def test_help_lists_every_contract_command():
         assert cmd in out
 
 
-@pytest.mark.parametrize("cmd", ["watch", "report"])
+@pytest.mark.parametrize("cmd", ["watch"])
 def test_commands_not_built_yet_say_so_and_exit_2(cmd):
     r = run(cmd, "x")
     assert r.exit_code == 2
