@@ -285,3 +285,13 @@ def test_a_lost_workers_tasks_are_retried(dask_cluster, fleet, tmp_path):
         assert workers[0].wait(timeout=10) != 0
         assert health.run["analysed"] == 8 and len(h.known(cfg.config_hash)) == 8
         assert not any("worker failed" in (l.error or "") for l in h.current_logs(cfg.config_hash))
+
+
+def test_since_limits_the_report_to_recent_logs(local_run, fleet, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(local_run[1], out)
+    res = _report([fleet, "--out", out, "--since", "2026-10-10", *FAST])
+    doc = _load(out)
+    a1 = next(a for a in doc["actuators"] if a["actuator"] == "axis-1")
+    assert [e["time"][:10] for e in a1["timeline"]] == ["2026-10-15", "2026-10-22"]
+    assert doc["since"] == "2026-10-10T00:00:00Z" and res.exit_code == 1
