@@ -233,3 +233,16 @@ def test_task_uses_the_actuators_own_rig_and_never_raises_on_a_bad_file(tmp_path
     rec = analyse(Job(str(tmp_path / "gone.csv"), "g", 10, 0.0, data=b"time[s],position[mm]\n0,1\nx,2\n"), cfg)
     # bytes sent to a remote worker: the message names the row, not the worker's temporary copy
     assert rec.status == "unreadable" and "not a number" in rec.error and "pneudiag-" not in rec.error
+
+
+def test_a_leak_test_log_sizes_the_leak_indicator():
+    from pathlib import Path
+
+    from pneudiag.fleet.tasks import Job, analyse
+
+    p = Path(__file__).resolve().parents[1] / "sample_logs" / "leak_test_chamber_p.csv"  # truth: 0.005 mm^2
+    rec = analyse(Job(str(p), "lt", p.stat().st_size, p.stat().st_mtime), ReportConfig(rules=load_rules(None)))
+    (a,) = rec.actuators
+    assert a.mode == "leak_test" and a.verdict == "faulty"
+    ((name, value, std, confounded),) = a.indicators
+    assert name == "leak_p" and value == pytest.approx(0.005, rel=0.05) and 0 < std < 0.001 and not confounded
