@@ -246,3 +246,27 @@ def test_a_leak_test_log_sizes_the_leak_indicator():
     assert a.mode == "leak_test" and a.verdict == "faulty"
     ((name, value, std, confounded),) = a.indicators
     assert name == "leak_p" and value == pytest.approx(0.005, rel=0.05) and 0 < std < 0.001 and not confounded
+
+
+def _crash_on_marked(job, config):
+    """A task that kills its process (as a crash below Python would) on one log."""
+    import os
+
+    from pneudiag.fleet.tasks import FileRecord
+
+    if job.path.endswith("crash.csv"):
+        os._exit(70)
+    return FileRecord(job.content_hash, config.config_hash, job.path, job.size, job.mtime, "ok")
+
+
+def test_a_log_that_kills_its_worker_process_does_not_stop_the_pool(monkeypatch):
+    from pneudiag.fleet import runners
+    from pneudiag.fleet.tasks import Job
+
+    monkeypatch.setattr(runners, "analyse", _crash_on_marked)  # the pool pickles it by reference
+    monkeypatch.setattr(runners, "warm_up", lambda: "")
+    jobs = [Job(f"/logs/{n}.csv", n, 1, 0.0) for n in ("a", "b", "crash", "c", "d")]
+    recs = {r.content_hash: r for r in runners.run_pool(jobs, ReportConfig(rules=load_rules(None)), 2)}
+    assert set(recs) == {"a", "b", "crash", "c", "d"}
+    assert recs["crash"].status == "unreadable" and "crashed" in recs["crash"].error
+    assert all(recs[k].status == "ok" for k in "abcd")

@@ -59,7 +59,7 @@ def fleet(tmp_path_factory) -> Path:
     return d
 
 
-def _report(args, *, input=None):
+def _report(args):
     return runner.invoke(app, ["report", *map(str, args)], catch_exceptions=False)
 
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
-import math
 from collections import Counter
 from html import escape
 from pathlib import Path
@@ -15,8 +14,7 @@ from .. import __version__, atomic
 from ..engine.result import Alternative, Finding
 from ..report import json_safe
 from ..report.html import _CSS, _fault
-from .health import CONDITION_TEXT, ActuatorHealth, FleetHealth, IndicatorHealth, LogEntry, fmt_duration, iso
-from .trends import DAY_S
+from .health import CONDITION_TEXT, ActuatorHealth, FleetHealth, LogEntry, fmt_duration, iso
 
 CONDITION_CLASS = {"faulty": "faulty", "alarm_forecast": "faulty", "error": "error", "trend": "error",
                    "healthy": "healthy"}

@@ -4,7 +4,6 @@ then build the fleet's health from the whole history."""
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from .config import ReportConfig

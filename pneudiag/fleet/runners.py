@@ -35,20 +35,42 @@ def _pool_init() -> None:
 
 
 def run_pool(jobs: list[Job], config: ReportConfig, n: int) -> Iterator[FileRecord]:
-    """A local pool of ``n`` processes (spawned: no inherited threads or locks)."""
+    """A local pool of ``n`` processes (spawned: no inherited threads or locks).
+
+    A log that kills its worker process (a crash below Python) breaks the whole pool: the logs
+    not yet finished then go to a new pool, and after a second break each goes to a pool of
+    its own, so that only the log that crashes is listed as failed and the rest go on."""
     warm_up()
     ctx = mp.get_context("spawn")
+    remaining = list(jobs)
+    for attempt in range(2):
+        done: set[str] = set()
+        try:
+            yield from _pool_pass(remaining, config, n, ctx, done)
+            return
+        except cf.process.BrokenProcessPool:
+            remaining = [j for j in remaining if j.content_hash not in done]
+    for job in remaining:  # one process per log: a crash takes only its own log
+        try:
+            yield from _pool_pass([job], config, 1, ctx, set())
+        except cf.process.BrokenProcessPool:
+            yield _failed(job, config, "the worker process crashed while analysing this log")
+
+
+def _pool_pass(jobs: list[Job], config: ReportConfig, n: int, ctx, done: set[str]) -> Iterator[FileRecord]:
     with cf.ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_pool_init) as pool:
         futures = {pool.submit(analyse, job, config): job for job in jobs}
         try:
             for fut in cf.as_completed(futures):
                 job = futures[fut]
                 try:
-                    yield fut.result()
+                    rec = fut.result()
                 except cf.process.BrokenProcessPool:
                     raise
-                except Exception as exc:  # the task itself never raises; this is a worker dying or pickling
-                    yield _failed(job, config, f"worker failed: {type(exc).__name__}: {exc}")
+                except Exception as exc:  # the task itself never raises: pickling, or the worker's environment
+                    rec = _failed(job, config, f"worker failed: {type(exc).__name__}: {exc}")
+                done.add(job.content_hash)
+                yield rec
         except BaseException:
             for f in futures:
                 f.cancel()
