@@ -204,6 +204,15 @@ def test_html_page_is_self_contained_with_figures(local_run, fleet, tmp_path):
     assert "leak in chamber p growing" in html and "FAULTY" in html
 
 
+def test_local_process_pool_gives_the_same_report(local_run, fleet, tmp_path):
+    out = tmp_path / "out"
+    res = _report([fleet, "--out", out, "--jobs", "2", *FAST])
+    assert res.exit_code == 1, res.output
+    doc = _load(out)
+    assert doc["run"]["runner"] == "local, 2 processes" and doc["run"]["analysed"] == 8
+    assert _comparable(doc) == _comparable(_load(local_run[1]))
+
+
 # ----------------------------------------------------------------------------- dask, for real
 
 def _free_port() -> int:
