@@ -174,7 +174,7 @@ def report_command(
         return 0
     c, r = health.counts(), health.run
     err_console.print(
-        f"{len(health.actuators)} actuators: " + ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in c.items() if n)
+        f"{len(health.actuators)} actuator{'s' if len(health.actuators) != 1 else ''}: " + ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in c.items() if n)
         + f"; {r['analysed']} logs analysed, {r['already_analysed']} already in the history; "
         + ("wrote " + ", ".join(str(p) for p in written) if changed else f"nothing new: {out} is up to date"),
         markup=False, highlight=False, soft_wrap=True)

@@ -13,7 +13,7 @@ from ..engine.leaktest import DEFAULT_LIMIT
 from ..engine.rules import Rules
 from ..io import ReadOptions
 from ..model.params import Rig
-from .indicators import DEFAULT_WINDOW_S
+from .indicators import DEFAULT_WINDOW_S, REVISION
 
 
 def _digest(obj) -> str:
@@ -50,9 +50,11 @@ class ReportConfig:
 
     @property
     def config_hash(self) -> str:
-        """Everything that changes an analysis: pneudiag's version, rigs, rules, reader options."""
+        """Everything that changes an analysis: pneudiag's version (and the indicators' revision),
+        rigs, rules, reader options, the leak-test limit and the indicators' window."""
         return _digest({
             "version": __version__,
+            "indicators": REVISION,
             "rig": rig_hash(self.rig),
             "rigs": {k: rig_hash(v) for k, v in sorted(self.rigs.items())},
             "rules": self.rules_hash,

@@ -29,6 +29,9 @@ from ..model.params import Rig
 
 CONVERGE_S = WARMUP_S
 DEFAULT_WINDOW_S = 20.0
+# Part of the history's configuration hash: raise it when the indicators' fit or their
+# confounding test change, so that stored indicators are recomputed even within a version.
+REVISION = 2
 
 
 @dataclass(frozen=True)
