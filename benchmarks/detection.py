@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from pneudiag.analysis import Analyzer
-from pneudiag.engine.calibrate import calibrate
+from pneudiag.engine.calibrate import commission
 from pneudiag.engine.generator import FilterTuning
 from pneudiag.engine.rules import load_rules
 from pneudiag.fit.identify import identify
@@ -121,8 +121,8 @@ def fit_rig(true_rig: Rig, n_logs: int, length_s: float, tuning: FilterTuning | 
         log, _ = simulate(true_rig, healthy_config(i, length_s, seed=50_000 + 100 * i))
         logs.append((f"train{i}", log.actuator()))
     fit = identify(logs, user_start(true_rig), skip_unusable=True)
-    cal, _ = calibrate([(n, a, None) for n, a in logs], fit.rig, source="benchmark fit", tuning=tuning)
-    fitted = replace(fit.rig, name=f"fitted-{true_rig.name}", calibration=cal.to_dict())
+    fitted, _ = commission([(n, a, None) for n, a in logs], fit.rig, source="benchmark fit", tuning=tuning)
+    fitted = replace(fitted, name=f"fitted-{true_rig.name}")
     summary = {p.key: {"true": _rig_value(true_rig, p.key), "fitted": p.value, "identified": p.identified}
                for p in fit.parameters}
     return fitted, summary

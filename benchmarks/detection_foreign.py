@@ -29,7 +29,7 @@ import numpy as np
 
 from detection import analyse_log, command_line, indices, machine, run_tasks, tables_markdown
 from foreign import PROFILES, Fault, LogSpec, benchmark_rigs, nominal_faults, simulate_log
-from pneudiag.engine.calibrate import calibrate
+from pneudiag.engine.calibrate import commission
 from pneudiag.errors import PneudiagError
 from pneudiag.fit.identify import identify
 from pneudiag.model.params import Rig
@@ -96,10 +96,10 @@ def fit_foreign(rig, train_minutes: float) -> tuple[Rig | None, dict]:
         info["fit"] = f"crashed: {type(exc).__name__}: {exc}"
         info["fit_traceback"] = traceback.format_exc(limit=4)
     try:
-        cal, notes = calibrate([(n, a, rig.nameplate.null_V) for n, a in logs], fitted, source="benchmark fit")
+        fitted, notes = commission([(n, a, rig.nameplate.null_V) for n, a in logs], fitted, source="benchmark fit")
         info["calibration_notes"] = notes
-        info["thresholds"] = thresholds_summary(cal.to_dict())
-        return replace(fitted, name=f"fitted-{rig.name}", calibration=cal.to_dict()), info
+        info["thresholds"] = thresholds_summary(fitted.calibration)
+        return replace(fitted, name=f"fitted-{rig.name}"), info
     except Exception as exc:
         info["calibration"] = f"failed: {type(exc).__name__}: {exc}"
         return None, info

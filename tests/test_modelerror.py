@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pneudiag.engine.calibrate import calibrate, choose_model_error
+from pneudiag.engine.calibrate import calibrate, choose_coulomb_smoothing, choose_model_error, commission
 from pneudiag.engine.calibration import Calibration
 from pneudiag.engine.generator import FilterTuning
 from pneudiag.engine.modelerror import ErrorMap, Whitener, fit_error_map
@@ -99,3 +99,14 @@ def test_whitening_in_chunks_equals_whitening_in_one(mismatched):
 def test_too_little_data_gives_no_map():
     r = [np.zeros(100)]
     assert fit_error_map(r, [np.zeros((100, 22))], [np.zeros((100, 11))], [np.ones(100, dtype=bool)]) is None
+
+
+def test_the_friction_knee_is_chosen_narrow_for_a_piston_that_sticks():
+    sticky = RIG.with_(load=replace(RIG.load, coulomb_smoothing_m_per_s=0.0005, coulomb_friction_N=20.0))
+    logs = _healthy(sticky, (35,))
+    start = RIG.with_(load=replace(RIG.load, coulomb_friction_N=20.0))  # the fit's default knee: 5 mm/s
+    chosen, v_eps = choose_coulomb_smoothing(start, logs)
+    assert v_eps <= 0.001 and chosen.load.coulomb_smoothing_m_per_s == v_eps
+    rig, notes = commission(logs, start)
+    assert rig.load.coulomb_smoothing_m_per_s == v_eps and rig.calibration["residuals"]
+    assert notes[0].startswith(f"friction knee (Coulomb smoothing) {v_eps * 1e3:g} mm/s")

@@ -39,16 +39,18 @@ def add_calibration(rig, logs, notes: list[str], false_alarm_hours: float = 100.
 
     ``logs`` are (name, ActuatorLog, valve null from the log's metadata or None) triples.
     """
-    from ..engine.calibrate import calibrate
+    from ..engine.calibrate import commission
+    from ..engine.calibration import Calibration
 
     with err_console.status("calibrating detection thresholds on the healthy logs"):
         # The fitted rig has the identified null; the logs' metadata null is not used here.
-        cal, cal_notes = calibrate([(name, act, None) for name, act, _ in logs], rig, source="pneudiag fit",
-                                   false_alarm_hours=false_alarm_hours)
+        rig, cal_notes = commission([(name, act, None) for name, act, _ in logs], rig, source="pneudiag fit",
+                                    false_alarm_hours=false_alarm_hours)
+    cal = Calibration.from_dict(rig.calibration)
     notes.append(f"detection thresholds calibrated on {cal.healthy_hours * 60:.0f} min of healthy operation for one "
                  f"false alarm per {false_alarm_hours:g} h")
     notes.extend(cal_notes)
-    return rig.with_(calibration=cal.to_dict())
+    return rig
 
 
 def _shown(value: float | None, unit: str, digits: int = 4) -> str:

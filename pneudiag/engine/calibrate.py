@@ -60,6 +60,36 @@ def threshold_firmness(peaks, x_logs, hours: float, per_statistic_hours: float, 
             f"{100 * worst:.0f} % ({where}): {verdict}")
 
 
+COULOMB_SMOOTHINGS_M_PER_S = (0.0005, 0.001, 0.002, 0.005)
+
+
+def choose_coulomb_smoothing(rig: Rig, logs: Iterable[tuple[str, ActuatorLog, float | None]],
+                             tuning: FilterTuning | None = None) -> tuple[Rig, float]:
+    """The rig with the Coulomb smoothing speed v_eps (friction = F_c tanh(v / v_eps)) that makes
+    the healthy logs most likely to the detection filter, and that speed.
+
+    A real piston sticks: held by static friction it does not move while the chambers' forces
+    differ. The smoothed law can hold a force difference dF < F_c only by moving at
+    v_eps atanh(dF / F_c), so with a wide knee the filter invents a creeping velocity at every
+    dwell, and through the chambers' compression terms a pressure error that lasts the whole
+    dwell (a healthy false alarm on an independent plant; benchmarks/detection.py --suite
+    foreign). A narrow knee holds the piston; too narrow, and the linearisation misses the
+    reversals. The likelihood decides, over COULOMB_SMOOTHINGS_M_PER_S."""
+    logs = list(logs)
+    best = None
+    for v_eps in COULOMB_SMOOTHINGS_M_PER_S:
+        cand = rig.with_(load=replace(rig.load, coulomb_smoothing_m_per_s=v_eps))
+        model = Diagnoser(cand, load_rules(), Calibration(tuning=tuning or FilterTuning()), keep_traces=False).model
+        ll = 0.0
+        for _, act, null_v in logs:
+            prep = prepare(act, model, null_v)
+            gen = KalmanResidual(model, prep.dt, prep.block.present, tuning or FilterTuning())
+            ll += float(np.sum(gen.run_full(prep.block)[3][~prep.block.mask]))
+        if best is None or ll > best[0]:
+            best = (ll, cand, v_eps)
+    return best[1], best[2]
+
+
 FLOW_ERRORS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
 FORCE_ERRORS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
 
@@ -185,3 +215,17 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
                      f"{MIN_HOURS_WARNING * 60:.0f} min or more of healthy logs, over the profiles the rig runs, make them firmer")
     cal = Calibration(norms, base.tuning, false_alarm_hours, hours, source)
     return cal, notes
+
+
+def commission(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, **calibrate_kw) -> tuple[Rig, list[str]]:
+    """What `pneudiag fit` does after identifying the rig: choose the friction knee
+    (choose_coulomb_smoothing), then calibrate detection on the same healthy logs. Returns the
+    rig with its calibration, and the notes."""
+    logs = list(logs)
+    rig, v_eps = choose_coulomb_smoothing(rig, logs, calibrate_kw.get("tuning"))
+    cal, notes = calibrate(logs, rig, **calibrate_kw)
+    t = cal.tuning
+    notes.insert(0, f"friction knee (Coulomb smoothing) {v_eps * 1e3:g} mm/s; the model's relative errors, flow "
+                    f"{100 * t.flow_error:g} % and force {100 * t.force_error:g} %, chosen on the healthy logs by "
+                    "the detection filter's likelihood")
+    return rig.with_(calibration=cal.to_dict()), notes
