@@ -1,9 +1,15 @@
 """Detection quality on simulated suites that pneudiag was not tuned on.
 
-    python benchmarks/detection.py [--quick] [--workers 2] [--healthy-hours 10] [--out DIR]
-                                   [--q-velocity-isolation Q]
+    python benchmarks/detection.py [--suite foreign|own|both] [--quick] [--workers 2]
+                                   [--healthy-hours 10] [--out DIR] [--q-velocity-isolation Q]
+    python benchmarks/detection.py --suite foreign --quick     # a change judged in minutes
 
-For each of three rigs that differ in bore, stroke, moving mass, supply and valve size:
+Two suites, scored by the same code (``indices``), the foreign one first:
+  foreign  plants of ``benchmarks/foreign``, written independently of pneudiag's model, so
+           the figures include model error (``detection_foreign.py`` says how it is run);
+  own      the rigs below, simulated with pneudiag's own model (no model error).
+
+Own suite: for each of three rigs that differ in bore, stroke, moving mass, supply and valve size:
   1. healthy training logs (their own seeds) are fitted as a user would: `identify` (the
      library of `pneudiag fit`) from the built-in rig with the nameplate geometry and the
      supply filled in (what a user knows), then `calibrate` on the same logs;
