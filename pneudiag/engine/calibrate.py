@@ -26,6 +26,7 @@ from .pipeline import Diagnoser, prepare
 from .rules import load_rules
 
 MIN_HOURS_WARNING = 0.5
+MAPPED_FLOOR = 2.0
 
 
 def threshold_firmness(peaks, x_logs, hours: float, per_statistic_hours: float, norms, shape_for) -> str | None:
@@ -48,7 +49,8 @@ def threshold_firmness(peaks, x_logs, hours: float, per_statistic_hours: float, 
             pk = np.concatenate(chunks)
             if not len(pk):
                 continue
-            h_half = calibrate_threshold(pk, hours / 2, per_statistic_hours, max_shape=shape_for(rname))
+            h_half = calibrate_threshold(pk, hours / 2, per_statistic_hours, max_shape=shape_for(rname),
+                                         floor=MAPPED_FLOOR if norms[rname].error_map is not None else 1.25)
             h = norms[rname].threshold(kind)
             change = abs(h_half - h) / h
             if change > worst:
@@ -136,8 +138,11 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     ``error_map``: learn each residual's systematic model error, scale and colour on these logs
     and take them out before the CUSUMs (engine.modelerror); ``ar_order`` is the whitening
     filter's order. ``max_tail_shape`` caps the generalised Pareto shape of the threshold
-    extrapolation (engine.evaluate; default: 0 with the map, whose output is close to white and
-    Gaussian, so an exponential tail; MAX_TAIL_SHAPE without it)."""
+    extrapolation (engine.evaluate; default MAX_TAIL_SHAPE). A mapped residual is close to white,
+    but its tail is the rare fast transients the map leaves, and a few minutes of training see
+    few of them: its threshold is at least MAPPED_FLOOR x the largest healthy excursion.
+    Measured on the foreign suite (BENCHMARKS.md): an exponential tail without that floor gave
+    thresholds of 17-100 and healthy alarms on 4 of 10 logs."""
     logs = list(logs)
     tuning = tuning or FilterTuning()
     if model_error:
@@ -201,10 +206,13 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     per_statistic_hours = false_alarm_hours * len(peaks)
 
     def shape_for(rname: str) -> float:
-        return max_tail_shape if max_tail_shape is not None else (0.0 if rname in maps else MAX_TAIL_SHAPE)
+        return MAX_TAIL_SHAPE if max_tail_shape is None else max_tail_shape
 
     for (rname, kind), chunks in peaks.items():
-        h = calibrate_threshold(np.concatenate(chunks), hours, per_statistic_hours, max_shape=shape_for(rname))
+        # A mapped residual's tail is the rare fast transients the map leaves, few in a few
+        # minutes of training: its threshold never goes below MAPPED_FLOOR x the largest seen.
+        h = calibrate_threshold(np.concatenate(chunks), hours, per_statistic_hours, max_shape=shape_for(rname),
+                                floor=MAPPED_FLOOR if rname in maps else 1.25)
         setattr(norms[rname], f"h_{kind}", h)
     firmness = threshold_firmness(peaks, x_logs, hours, per_statistic_hours, norms, shape_for)
     if firmness is not None:

@@ -124,7 +124,7 @@ def tail_fit(exceedances: np.ndarray, max_shape: float = MAX_TAIL_SHAPE) -> tupl
 
 
 def calibrate_threshold(peaks: np.ndarray, hours: float, false_alarm_hours: float = DEFAULT_FALSE_ALARM_HOURS,
-                        max_shape: float = MAX_TAIL_SHAPE) -> float:
+                        max_shape: float = MAX_TAIL_SHAPE, floor: float = 1.25) -> float:
     """The threshold giving one false alarm per ``false_alarm_hours`` (see the module docstring)."""
     if hours <= 0 or len(peaks) == 0:
         return MIN_THRESHOLD
@@ -136,7 +136,7 @@ def calibrate_threshold(peaks: np.ndarray, hours: float, false_alarm_hours: floa
     # return level: the u + x passed once per false_alarm_hours, given n_tail / hours pass u
     ratio = max(n_tail / hours * false_alarm_hours, 1.0)
     h = u + (sigma * math.log(ratio) if xi == 0.0 else sigma / xi * (ratio**xi - 1.0))
-    return float(max(h, 1.25 * peaks[-1], MIN_THRESHOLD))
+    return float(max(h, floor * peaks[-1], MIN_THRESHOLD))
 
 
 def first_alarm(stat: np.ndarray, h: float) -> tuple[int, int] | None:
