@@ -32,8 +32,8 @@ import numpy as np
 from numba import njit
 from scipy.optimize import nnls
 
-from ..model.actuator import P_PATM, P_PS
-from .lpv import NZ, continuous
+from ..model.actuator import P_PATM, P_PS, derivatives
+from .lpv import NZ
 
 N_MEAN, N_VAR = 22, 11
 DEFAULT_ORDER = 8
@@ -55,21 +55,17 @@ def features(zs, u_open, P, F, stroke, Mf, Vf):
     end-stop proximity (dead volumes, cushioning); the spool's lag behind its command.
     Variance: the squared rates of change, opening, speed, end-stop proximity, spool lag, and
     the speeds near sticking, where a friction law's knee (Coulomb, Stribeck) is least certain.
-    f = (dPp/dt, dPn/dt, dx/dt, dv/dt, ds/dt) is the model's at the prior (lpv.continuous);
+    f = (dPp/dt, dPn/dt, dx/dt, dv/dt, ds/dt) is the model's at the prior (actuator.derivatives);
     scales: 1 MPa/s, 10 m/s^2, 0.1 m/s, so that a fast stroke's features are O(1)."""
     n = zs.shape[0]
-    A5 = np.empty((NZ, NZ))
     f5 = np.empty(NZ)
-    A4 = np.empty((4, 4))
-    dfds = np.empty(4)
-    f4 = np.empty(4)
     z = np.empty(NZ)
     ps, pa = P[P_PS], P[P_PATM]
     for k in range(n):
         for i in range(NZ):
             z[i] = zs[k, i]
         u = u_open[k]
-        continuous(z, u, P, F, A5, f5, A4, dfds, f4)
+        derivatives(z, u, False, P, F, f5)  # eq. (10)-(12) without the Jacobian the filter needs
         s, v = z[4], z[3]
         pp, pn = max(z[0], 1.0), max(z[1], 1.0)
         dpp, dpn, acc = f5[0] * 1e-6, f5[1] * 1e-6, f5[3] * 0.1
@@ -146,6 +142,24 @@ def whiten(r, Mf, Vf, mask, beta, gamma, ar, sd, lo, hi, hist):
                 hist[j, 0] = x
             w[k, j] = (x - pred) / sd[j]
     return w
+
+
+@njit(cache=True)
+def count_outside(Mf, Vf, mask, lo, hi):
+    """(unmasked samples, those with a feature beyond the training range by more than 5 % of it)."""
+    nm = Mf.shape[1]
+    judged = outside = 0
+    for k in range(Mf.shape[0]):
+        if mask[k]:
+            continue
+        judged += 1
+        for i in range(nm + Vf.shape[1]):
+            f = Mf[k, i] if i < nm else Vf[k, i - nm]
+            margin = 0.05 * max(hi[i] - lo[i], 1e-9)
+            if f < lo[i] - margin or f > hi[i] + margin:
+                outside += 1
+                break
+    return judged, outside
 
 
 @dataclass
@@ -278,10 +292,9 @@ class Whitener:
         return out
 
     def _count_outside(self, Mf: np.ndarray, Vf: np.ndarray, mask: np.ndarray) -> None:
-        f = np.hstack([Mf, Vf])[~mask]
-        span = np.maximum(self.hi - self.lo, 1e-9)
-        self.n_judged += len(f)
-        self.n_outside += int(((f < self.lo - 0.05 * span) | (f > self.hi + 0.05 * span)).any(axis=1).sum())
+        judged, outside = count_outside(Mf, Vf, np.ascontiguousarray(mask), self.lo, self.hi)
+        self.n_judged += judged
+        self.n_outside += outside
 
     @property
     def outside_fraction(self) -> float:
