@@ -54,7 +54,7 @@ CONDUCTANCE_KEY = "sonic_conductance_m3_per_s_Pa"
 # ISO 6358 reference conditions: rho_0 = 1.185 kg/m^3 at T_0 = 293.15 K (ANR air).
 ISO_RHO0_KG_PER_M3 = 1.185
 ISO_T0_K = 293.15
-SIGNED = {"null_V", "command_max_V", "load_force_N", "load_force_slope_N_per_m"}
+SIGNED = {"null_V", "command_min_V", "command_max_V", "load_force_N", "load_force_slope_N_per_m"}  # a +-10 V valve
 
 # Physical limits: field -> (predicate, what it must be).
 _POSITIVE = "must be > 0"
@@ -72,7 +72,7 @@ def _check_value(section: str, name: str, value, path: str) -> None:
     non_negative = {"dead_volume_p_m3", "dead_volume_n_m3", "viscous_friction_N_s_per_m", "coulomb_friction_N",
                     "null_leak_area_m2", "rod_diameter_m", "position_noise_m", "pressure_noise_Pa",
                     "acceleration_noise_m_per_s2", "position_resolution_m", "pressure_resolution_Pa",
-                    "acceleration_resolution_m_per_s2", "command_min_V", "stribeck_friction_N",
+                    "acceleration_resolution_m_per_s2", "stribeck_friction_N",
                     "coulomb_pressure_slope_N_per_Pa"}
     if name in SIGNED:
         return

@@ -226,3 +226,12 @@ def test_new_keys_default_to_the_old_model():
     assert rig.cylinder.polytropic_index == 1.4
     assert rig.load.load_force_N == 0.0 and rig.load.load_force_slope_N_per_m == 0.0
     assert rig.load.stribeck_friction_N == 0.0 and rig.load.coulomb_pressure_slope_N_per_Pa == 0.0
+
+
+def test_a_plus_minus_10_volt_valve_is_a_valid_rig(tmp_path):
+    from pneudiag.rigfile import load_rig
+
+    p = tmp_path / "pm10.toml"
+    p.write_text("[valve]\nnull_V = 0.0\ncommand_min_V = -10.0\ncommand_max_V = 10.0\n")
+    v = load_rig(p).valve
+    assert (v.command_min_V, v.null_V, v.command_max_V) == (-10.0, 0.0, 10.0) and v.half_range_V == 10.0
