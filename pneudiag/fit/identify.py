@@ -1057,8 +1057,9 @@ def identify(logs: list[tuple[str, ActuatorLog]], start: Rig, *, only: set[str] 
             notes.append(f"{label} explains only {max(r2, 0.0):.0%} of its variance: a held parameter, the "
                          "supply or temperature may be off, or the rig does something the model lacks")
     notes.append(f"spool lag held at {start.valve.spool_time_constant_s * 1e3:g} ms, Coulomb smoothing at "
-                 f"{start.load.coulomb_smoothing_m_per_s * 1e3:g} mm/s, supply at "
-                 f"{rig.supply.supply_pressure_Pa / 1e3:.0f} kPa, temperature at {start.supply.temperature_K:g} K")
+                 f"{start.load.coulomb_smoothing_m_per_s * 1e3:g} mm/s for the identification (`pneudiag fit` then "
+                 f"chooses it for detection), supply at {rig.supply.supply_pressure_Pa / 1e3:.0f} kPa, temperature at "
+                 f"{start.supply.temperature_K:g} K")
     for eq, label, what in _EQUATIONS:
         regions = quality.get(f"{eq}_worst_regions") or []
         if regions and regions[0]["rms_ratio"] > WORST_REGION_NOTE:
