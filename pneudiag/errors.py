@@ -51,6 +51,3 @@ class LogError(PneudiagError):
         loc = f"{path}: {where}: " if where else f"{path}: "
         super().__init__(loc + problem)
 
-
-class NotBuiltError(PneudiagError):
-    """A command that exists in the contract but is not implemented yet."""

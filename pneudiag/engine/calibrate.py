@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..logdata import ActuatorLog
+from ..model.actuator import ActuatorModel
 from ..model.params import Rig
 from .calibration import Calibration
 from .evaluate import (DEFAULT_FALSE_ALARM_HOURS, K_MEAN, K_VAR, KINDS, MAX_TAIL_SHAPE, ChannelNorm, calibrate_threshold,
@@ -81,7 +82,7 @@ def choose_coulomb_smoothing(rig: Rig, logs: Iterable[tuple[str, ActuatorLog, fl
     best = None
     for v_eps in COULOMB_SMOOTHINGS_M_PER_S:
         cand = rig.with_(load=replace(rig.load, coulomb_smoothing_m_per_s=v_eps))
-        model = Diagnoser(cand, load_rules(), Calibration(tuning=tuning or FilterTuning()), keep_traces=False).model
+        model = ActuatorModel(cand)
         ll = 0.0
         for _, act, null_v in logs:
             prep = prepare(act, model, null_v)
@@ -145,18 +146,17 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     thresholds of 17-100 and healthy alarms on 4 of 10 logs."""
     logs = list(logs)
     tuning = tuning or FilterTuning()
+    model = ActuatorModel(rig)
+    preps = [prepare(act, model, null_v) for _, act, null_v in logs]  # once: the tuning does not change them
     if model_error:
-        model = Diagnoser(rig, load_rules(), Calibration(tuning=tuning), keep_traces=False).model
-        preps = [prepare(act, model, null_v) for _, act, null_v in logs]
         tuning = choose_model_error(model, preps, tuning)
     base = Calibration(tuning=tuning, false_alarm_hours=false_alarm_hours, source=source)
     diag = Diagnoser(rig, load_rules(), base, keep_traces=False)
     per_log = []  # (names, raw residuals, prior states, commanded opening, mask)
     seconds = 0.0
-    for name, act, null_v in logs:
+    for (name, _, _), prep in zip(logs, preps):
         if progress:
             progress(name)
-        prep = prepare(act, diag.model, null_v)
         gen, r, zs, *_ = diag.residuals(prep)  # normalised by the uncalibrated defaults: mean 0, std 1
         per_log.append((gen, r, zs, prep.block.u_open, prep.block.mask))
         seconds += float((~prep.block.mask).sum()) * prep.dt
