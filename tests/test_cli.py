@@ -191,3 +191,31 @@ def test_an_internal_error_in_one_actuator_is_its_error_and_the_others_go_on(mon
     assert "Traceback" not in r.output
     dbg = run("--debug", "analyze", path, "--format", "json")
     assert dbg.exit_code == 3 and "Traceback" in dbg.output and "flaky" in dbg.output
+
+
+def test_analyze_on_two_processes_reports_the_same_as_one(logs):
+    """--jobs 2 spreads the files over two processes; the report (order included) is the same,
+    and a file that cannot be read is still its own error entry."""
+    one = run("analyze", logs, "--format", "json", "--jobs", "1")
+    two = run("analyze", logs, "--format", "json", "--jobs", "2")
+    assert one.exit_code == two.exit_code == 1, two.output
+    a, b = json.loads(one.stdout), json.loads(two.stdout)
+    assert a == b
+    by_file = {Path(r["file"]).name: r for r in b["results"]}
+    assert by_file["leak.csv"]["status"] == "faulty"
+    assert by_file["leak.csv"]["faults"][0]["component"] == "chamber_p"
+    assert by_file["broken.csv"]["status"] == "error" and by_file["healthy.csv"]["status"] == "healthy"
+
+
+def test_analyze_uses_processes_only_when_the_batch_pays_for_them(tmp_path, monkeypatch):
+    from pneudiag import batch
+
+    small = [tmp_path / f"{i}.csv" for i in range(3)]
+    for f in small:
+        f.write_bytes(b"x" * 1000)
+    monkeypatch.setattr(batch, "available_cores", lambda: 2)
+    assert batch.worth_processes(small, None) == 1  # 3 kB: start-up would dominate
+    assert batch.worth_processes(small[:1], 4) == 1  # never more processes than files
+    assert batch.worth_processes(small, 2) == 2
+    monkeypatch.setattr(batch, "PARALLEL_MIN_BYTES", 2000)
+    assert batch.worth_processes(small, None) == 2  # one per core

@@ -10,7 +10,8 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from .. import atomic
-from ..analysis import Analyzer, expand_inputs
+from ..analysis import expand_inputs
+from ..batch import AnalyzerSettings, analyze_files, worth_processes
 from ..engine.leaktest import DEFAULT_LIMIT
 from ..engine.rules import load_rules
 from ..errors import EXIT_FAULT, EXIT_INPUT_ERROR, EXIT_OK, UsageError
@@ -42,6 +43,7 @@ def exit_code(results) -> int:
         "  pneudiag analyze sample_logs/\n\n"
         "  pneudiag analyze run1.csv run2.parquet --rig myrig.toml --format json --out report.json\n\n"
         "  pneudiag analyze logs/ --format html --out health.html\n\n"
+        "  pneudiag analyze logs/ --jobs 2\n\n"
         "  pneudiag analyze data.mat --map time=t:s --map position=desl:mm --map pressure_p=press:bar"
     ),
 )
@@ -63,6 +65,9 @@ def analyze_command(
     thousands: Optional[str] = THOUSANDS_OPTION,
     no_header: bool = NO_HEADER_OPTION,
     sample_tolerance: Optional[float] = TOLERANCE_OPTION,
+    jobs: Optional[int] = typer.Option(None, "--jobs", "-j", min=1,
+                                       help="Processes for several files (one log runs on one core). Default: one per "
+                                            "core once the logs total 16 MiB or more, else this process alone."),
 ) -> int:
     if fmt not in FORMATS:
         raise UsageError(f"--format {fmt}: use one of {', '.join(FORMATS)}")
@@ -73,22 +78,25 @@ def analyze_command(
     files = expand_inputs(logs)
     if not files:
         raise UsageError("no log files found in " + ", ".join(map(str, logs)))
-    analyzer = Analyzer(the_rig, the_rules, read_options(map_, delimiter, thousands, no_header, sample_tolerance, decimal),
-                        leak_limit, keep_traces=(fmt == "html" and not no_figures), debug=state.debug)
-    results = []
+    settings = AnalyzerSettings(the_rig, the_rules,
+                                read_options(map_, delimiter, thousands, no_header, sample_tolerance, decimal),
+                                leak_limit, keep_traces=(fmt == "html" and not no_figures), debug=state.debug)
+    processes = worth_processes(files, jobs)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err_console, transient=True, disable=not err_console.is_terminal) as bar:
-        task = bar.add_task("analysing", total=len(files), visible=len(files) > 1)
+        label = "analysing" if processes == 1 else f"analysing on {processes} processes"
+        task = bar.add_task(label, total=len(files), visible=len(files) > 1)
         inside = bar.add_task("", total=1, visible=False)  # a large file read in chunks: its own bar
 
         def progress(done: int, total: int) -> None:
             bar.update(inside, completed=done, total=total, visible=True)
 
-        for path in files:
-            bar.update(task, description=f"analysing {path.name}")
-            bar.update(inside, description=f"  {path.name}", completed=0, visible=False)
-            results += analyzer.analyze_file(path, progress)
+        def file_done(path: Path) -> None:
+            bar.update(inside, visible=False)
+            bar.update(task, description=f"{label}: {path.name} done")
             bar.advance(task)
+
+        results = analyze_files(files, settings, processes, file_done, progress)
     for r in results:
         if r.status == "error":
             err_console.print(f"pneudiag: {r.file}: {r.error}", markup=False, highlight=False, soft_wrap=True)

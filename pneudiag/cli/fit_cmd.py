@@ -11,7 +11,6 @@ import typer
 from rich.table import Table
 
 from ..errors import EXIT_INPUT_ERROR, EXIT_USAGE, LogError, UsageError
-from ..fit.identify import NOT_REQUESTED
 from .app import app, guarded
 from .common import (DELIMITER_OPTION, MAP_OPTION, NO_HEADER_OPTION, THOUSANDS_OPTION, TOLERANCE_OPTION,
                      console, err_console, read_options, rig_from_option)
@@ -79,6 +78,8 @@ def _render_text(result, output: Path) -> None:
     for col, just in (("parameter", "left"), ("start", "right"), ("fitted", "right"), ("± stderr", "right"),
                       ("unit", "left"), ("status", "left")):
         table.add_column(col, justify=just, no_wrap=True)
+    from ..fit.identify import NOT_REQUESTED
+
     refused = []
     for p in result.parameters:
         unit = _SHOWN.get(p.unit, (p.unit, 1.0))[0]

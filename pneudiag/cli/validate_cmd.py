@@ -10,8 +10,6 @@ import typer
 from rich.table import Table
 
 from ..errors import UsageError
-from ..plots import plot_validation
-from ..validate import validate
 from .app import app, guarded
 from .common import (DELIMITER_OPTION, MAP_OPTION, NO_HEADER_OPTION, RIG_OPTION, THOUSANDS_OPTION, TOLERANCE_OPTION,
                      console, err_console, read_options, rig_from_option)
@@ -44,6 +42,8 @@ def validate_command(
     sample_tolerance: Optional[float] = TOLERANCE_OPTION,
 ) -> int:
     from ..io import read_log
+    from ..plots import plot_validation  # matplotlib: only for this command
+    from ..validate import validate
 
     if fmt not in ("text", "json"):
         raise UsageError(f"--format {fmt}: use text or json")

@@ -37,7 +37,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 
 from ..model.actuator import ActuatorModel
 from .generator import Block, FilterTuning, register
@@ -91,6 +90,8 @@ class ObserverBank:
         return out
 
     def run(self, block: Block) -> np.ndarray:
+        from scipy.signal import lfilter  # lazily: scipy.signal (with scipy.stats) costs ~1 s to import
+
         nisr = self.nis_per_channel(block)
         out = np.full_like(nisr, np.nan)
         for j in range(nisr.shape[1]):

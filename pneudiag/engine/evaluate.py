@@ -31,7 +31,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy import stats
 
 from .modelerror import ErrorMap
 
@@ -111,6 +110,8 @@ TAIL_MIN = 50
 
 def tail_fit(exceedances: np.ndarray, max_shape: float = MAX_TAIL_SHAPE) -> tuple[float, float]:
     """(shape xi, scale sigma) of a generalised Pareto fit to exceedances, xi in [0, max_shape]."""
+    from scipy import stats  # here: scipy.stats costs ~0.5 s to import and only calibration needs it
+
     mean = max(float(np.mean(exceedances)), 1e-3)
     if len(exceedances) < 10 or float(np.ptp(exceedances)) <= 0.0 or max_shape <= 0.0:
         return 0.0, mean  # too few to tell a shape: exponential

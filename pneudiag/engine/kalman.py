@@ -8,7 +8,6 @@ logged supply pressure (Block.supply) is the model's supply input in both, sampl
 from __future__ import annotations
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from ..model.actuator import F_SUPPLY_DROP, HEALTHY, P_PS, ActuatorModel
 from .ekf import ekf_run_inputs
@@ -54,7 +53,7 @@ class KalmanResidual:
         self.scale = scale_vector()
         prefix = self.name if exclude is None else f"bank.no_{exclude}"
         self.residual_names = [f"{prefix}.{ch}" for ch, u in zip(SENSORS, self.used) if u]
-        self._kf: KalmanFilter | None = None
+        self._kf = None  # filterpy's KalmanFilter once step() is used
 
     # -- batch ------------------------------------------------------------------------------
     def run_full(self, block: Block, z0: np.ndarray | None = None, P0: np.ndarray | None = None):
@@ -76,6 +75,8 @@ class KalmanResidual:
     # -- online (filterpy) ------------------------------------------------------------------
     def reset(self, block: Block) -> None:
         z0, P0 = initial_state(self.model, block)
+        from filterpy.kalman import KalmanFilter  # lazily: filterpy imports scipy.stats (~1 s)
+
         kf = KalmanFilter(dim_x=NZ, dim_z=int(self.used.sum()))
         kf.x = z0.reshape(-1, 1).copy()
         kf.P = P0.copy()

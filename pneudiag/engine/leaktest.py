@@ -52,8 +52,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import cumulative_trapezoid
-from scipy.optimize import least_squares, minimize_scalar
 
 from ..logdata import ActuatorLog, Log
 from ..model.params import R_AIR_J_PER_KG_K, Rig, Supply, Valve
@@ -372,6 +370,8 @@ class _UnitDecay:
         p = p_atm + np.exp(u)
         self.p = p  # descending
         self.c = self.c_of(p)  # -dP/dtau, Pa per (s/m)
+        from scipy.integrate import cumulative_trapezoid  # lazily: scipy.integrate costs ~0.4 s to import
+
         self.tau = cumulative_trapezoid(-np.exp(u) / self.c, u, initial=0.0)  # ascending; dtau = -dP / c
 
     def c_of(self, q) -> np.ndarray:
@@ -442,6 +442,8 @@ class _OrificeFit:
         # From the decay's own scale, a tenth and ten times it; delayed onsets start from the plain fit.
         starts = (1.0, 0.1, 10.0) if not self.cache else (self.cache[0.0].theta / tr,)
         for q0 in starts:
+            from scipy.optimize import least_squares  # lazily: ~0.5 s to import
+
             r = least_squares(residuals, [q0, min(max(q1, lo[1]), hi[1])], jac=jacobian, bounds=(lo, hi), method="trf")
             if best is None or r.cost < best.cost:
                 best = r
@@ -453,6 +455,8 @@ class _OrificeFit:
 
     def best(self) -> tuple[_Fit, _Fit]:
         """The fit with the decay from the start, and the best over delayed onsets (grid, then refined)."""
+        from scipy.optimize import minimize_scalar  # lazily: ~0.5 s to import
+
         plain = self.at(0.0)
         grid = np.linspace(0.0, 0.5 * self.tb[-1], KNEE_CANDIDATES)
         fits = [plain] + [self.at(o) for o in grid[1:]]
@@ -477,6 +481,8 @@ def _fit_exponential(t: np.ndarray, gauge: np.ndarray, onset: float, scale: floa
 
     def residuals(q):
         return (g0 * (1 + q[1] * scale / g0) * np.exp(-q[0] * lam_ref * np.maximum(tb - onset, 0.0)) - gb) / scale
+
+    from scipy.optimize import least_squares  # lazily: ~0.5 s to import
 
     r = least_squares(residuals, [1.0, 0.0], bounds=([0.0, -np.inf], [np.inf, np.inf]), method="trf")
     lam = float(r.x[0] * lam_ref)

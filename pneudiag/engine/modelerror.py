@@ -30,7 +30,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.optimize import nnls
 
 from ..model.actuator import P_PATM, P_PS, derivatives
 from .lpv import NZ
@@ -207,6 +206,8 @@ def fit_error_map(r: list[np.ndarray], Mf: list[np.ndarray], Vf: list[np.ndarray
     # so that a few wild samples of a transient do not set the whole map)
     e2 = e * e
     wgt = 1.0 / np.sqrt(1.0 + e2 / (9.0 * max(float(np.median(e2)), 1e-12)))
+    from scipy.optimize import nnls  # lazily: only the calibration fits the map
+
     gamma, _ = nnls(VV * wgt[:, None], e2 * wgt, maxiter=50 * N_VAR)
     if not np.any(gamma > 0):
         gamma[0] = max(float(np.mean(e2)), VAR_FLOOR)

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.io
 
 from pneudiag.errors import LogError
 from pneudiag.io.mapping import SourceColumns, resolve_columns
@@ -37,6 +36,8 @@ def load(path: Path, options: ReadOptions) -> SourceTable:
 
 def _loadmat(path: Path) -> dict[str, Any]:
     try:
+        import scipy.io  # lazily: only .mat logs need it
+
         contents = scipy.io.loadmat(path, simplify_cells=True)
     except NotImplementedError:  # how scipy refuses v7.3 files, which are HDF5 inside
         raise LogError(

@@ -18,7 +18,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import chirp
 
 OPEN_LOOP = ("square", "sine", "chirp", "leak-test")
 LEAK_TEST_FILL_S = 2.0
@@ -45,6 +44,8 @@ def make_drive(profile: str, t: np.ndarray, *, null_v: float, stroke_m: float, a
         # Fully open towards p while filling (amplitude: the half range), then the null; the simulator blocks the ports.
         return Drive(False, np.where(t < LEAK_TEST_FILL_S, null_v + amplitude_v, null_v))
     if profile == "chirp":
+        from scipy.signal import chirp  # lazily: scipy.signal costs ~1 s to import
+
         t1 = max(float(t[-1]), 1e-9)
         return Drive(False, null_v + amplitude_v * chirp(t, f0=frequency_hz / 10, t1=t1, f1=frequency_hz * 10, method="linear"))
     lo, hi = stroke_m * (1 - span) / 2, stroke_m * (1 + span) / 2
