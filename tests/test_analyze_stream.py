@@ -49,3 +49,31 @@ def test_time_going_back_in_a_later_chunk_is_an_error_with_its_line(analyzer, mo
     monkeypatch.setattr(sr, "CSV_BLOCK_BYTES", 1 << 12)
     (res,) = analyzer.analyze_file(path)
     assert res.status == "error" and "time not strictly increasing" in res.error and "line 4003" in res.error  # line 1 metadata, 2 header, row k at k + 3
+
+
+def test_read_ahead_gives_the_same_chunks_and_raises_where_the_plain_reader_does(monkeypatch, tmp_path):
+    import threading
+
+    import numpy as np
+
+    monkeypatch.setattr(sr, "STREAM_MIN_BYTES", 0)
+    monkeypatch.setattr(sr, "CSV_BLOCK_BYTES", 1 << 12)
+    rows = [f"{k * 1e-3:.3f},{100 + k * 1e-3:.4f}" for k in range(5000)]
+    good = tmp_path / "good.csv"
+    good.write_text("# actuator: a\ntime[s],position[mm]\n" + "\n".join(rows) + "\n")
+    plain = list(sr.open_chunked(good, None).chunks(prefetch=False))
+    ahead = list(sr.open_chunked(good, None).chunks())
+    assert len(plain) == len(ahead) > 5
+    for (t1, p1, d1), (t2, p2, d2) in zip(plain, ahead):
+        assert d1 == d2 and np.array_equal(t1, t2) and np.array_equal(p1["a"]["position"], p2["a"]["position"])
+    rows[4000] = "0.5,100"
+    bad = tmp_path / "bad.csv"
+    bad.write_text("# actuator: a\ntime[s],position[mm]\n" + "\n".join(rows) + "\n")
+    with pytest.raises(sr.LogError, match="line 4003"):
+        for _ in sr.open_chunked(bad, None).chunks():
+            pass
+    # A consumer that stops early leaves no reading thread behind.
+    it = sr.open_chunked(good, None).chunks()
+    next(it)
+    it.close()
+    assert not any(th.name == "pneudiag-read-ahead" and th.is_alive() for th in threading.enumerate())

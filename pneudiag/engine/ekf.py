@@ -499,7 +499,7 @@ def ekf_run(u_open, Y, used, mask, P, F0, q, r, z0, P0, dt, scale, hyp_kind=0, h
                           half_range)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # no interpreter lock: a file's next chunk is parsed meanwhile (io.stream_read)
 def ekf_run_inputs(u_open, supply, Y, used, mask, P, F0, q, r, z0, P0, dt, scale, hyp_kind=0, hyp_index=-1,
                    half_range=5.0):
     """Run the filter over a block. Y is (n, 4) in lpv.SENSORS order, NaN where missing;

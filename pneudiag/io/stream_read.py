@@ -49,8 +49,15 @@ class ChunkedLog:
             out.setdefault(s.actuator, []).append(s.channel)
         return out
 
-    def chunks(self) -> Iterator[tuple[np.ndarray, dict[str, dict[str, np.ndarray]], int]]:
-        """(time (k,) s, per actuator its channels in SI, bytes or rows read so far)."""
+    def chunks(self, prefetch: bool = True) -> Iterator[tuple[np.ndarray, dict[str, dict[str, np.ndarray]], int]]:
+        """(time (k,) s, per actuator its channels in SI, bytes or rows read so far).
+
+        With ``prefetch`` the next chunks are read and parsed on a thread while the caller works
+        on this one: pyarrow parses without the interpreter's lock and the engine's kernels run
+        without it too, so the reading takes a second core instead of adding to the time."""
+        if prefetch:
+            yield from _prefetched(self.chunks(prefetch=False))
+            return
         last = -np.inf
         row0 = 0
         for columns, done in (self._csv_batches() if self.kind == "csv" else self._parquet_batches()):
@@ -124,6 +131,59 @@ class ChunkedLog:
                     raise LogError(self.path, f"column '{self._labels[i]}'", "holds values that are not numbers") from None
             done += batch.num_rows
             yield cols, done
+
+
+_PREFETCH_DEPTH = 2  # chunks read ahead (each ~1 MiB of CSV): memory stays bounded
+_DONE = object()
+
+
+def _prefetched(it: Iterator):
+    """``it``'s items, produced on a thread ``_PREFETCH_DEPTH`` ahead; its exception re-raised here.
+    If the consumer stops early (an error, a closed generator), the thread is told to stop."""
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=_PREFETCH_DEPTH)
+    stop = threading.Event()
+
+    def produce() -> None:
+        try:
+            for item in it:
+                while not stop.is_set():
+                    try:
+                        q.put((item, None), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    break
+            else:
+                q.put((_DONE, None))
+        except BaseException as exc:  # handed to the consumer, raised there
+            q.put((_DONE, exc))
+        finally:
+            close = getattr(it, "close", None)
+            if close is not None and stop.is_set():
+                close()
+
+    worker = threading.Thread(target=produce, name="pneudiag-read-ahead", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item, exc = q.get()
+            if item is _DONE:
+                if exc is not None:
+                    raise exc
+                return
+            yield item
+    finally:
+        stop.set()
+        while worker.is_alive():  # unblock a producer waiting on a full queue
+            try:
+                q.get_nowait()
+            except Exception:
+                pass
+            worker.join(timeout=0.05)
 
 
 def streamable(path: Path, options: ReadOptions | None) -> bool:
