@@ -81,19 +81,25 @@ class Analyzer:
         cl = open_chunked(path, self.read_options)
         null = cl.metadata.get("valve_null_V")
         monitors = {name: Monitor(self.diagnoser, name, channels, file=str(path), metadata=cl.metadata,
-                                  null_v=float(null) if null not in (None, "") else None)
+                                  null_v=float(null) if null not in (None, "") else None, pipelined=True)
                     for name, channels in cl.actuators.items()}
         failed: dict[str, ActuatorResult] = {}  # an internal error stops that actuator only
-        for t, per, done in cl.chunks():
-            for name, mon in monitors.items():
-                if name in failed:
-                    continue
-                try:
-                    mon.push(t, per.get(name, {}))
-                except Exception as exc:
-                    failed[name] = internal_error_result(str(path), name, exc, self.debug)
-            if progress:
-                progress(done, cl.total_bytes)
+        try:
+            for t, per, done in cl.chunks():
+                for name, mon in monitors.items():
+                    if name in failed:
+                        continue
+                    try:
+                        mon.push(t, per.get(name, {}))
+                    except Exception as exc:
+                        failed[name] = internal_error_result(str(path), name, exc, self.debug)
+                        mon.shutdown()
+                if progress:
+                    progress(done, cl.total_bytes)
+        except BaseException:  # a bad chunk: the file's error (analyze_file); no filter thread left behind
+            for mon in monitors.values():
+                mon.shutdown()
+            raise
         out = []
         for name, mon in monitors.items():
             if name in failed:

@@ -96,6 +96,27 @@ def test_whitening_in_chunks_equals_whitening_in_one(mismatched):
     assert abs(np.nanmean(whole[ok])) < 0.2 and 0.6 < np.nanstd(whole[ok]) < 1.5
 
 
+def test_the_fused_pass_equals_normalise_then_whiten(mismatched):
+    """The stage's one compiled pass (normalise, features, outside count, whitening) gives the
+    separate steps' numbers exactly, chunk after chunk."""
+    logs, with_map, _ = mismatched
+    diag = Diagnoser(replace(RIG, calibration=with_map.to_dict()), load_rules(), keep_traces=False)
+    prep = prepare(logs[1][1], diag.model, None)
+    stage = diag.residual_stage(prep.dt, prep.block.present)
+    stage.start(prep.block)
+    innov, svar, zs = stage.run_filter(prep.block)
+    steps = diag.whitener(stage.gen)
+    expected = steps.push(diag.normalise(stage.gen, innov, svar), zs, prep.block.u_open, prep.block.mask)
+    fused = diag.whitener(stage.gen)
+    mean, std = diag.norm_arrays(stage.gen)
+    got = np.concatenate([fused.push_raw(innov[a:b], svar[a:b], stage.gen.used, mean, std, zs[a:b],
+                                         prep.block.u_open[a:b], prep.block.mask[a:b])
+                          for a, b in ((0, 5), (5, 9000), (9000, len(innov)))])
+    assert np.array_equal(got, expected, equal_nan=True)
+    assert (fused.n_judged, fused.n_outside) == (steps.n_judged, steps.n_outside) and fused.n_judged > 0
+    assert fused.any and not np.isnan(got[~prep.block.mask]).all()
+
+
 def test_too_little_data_gives_no_map():
     r = [np.zeros(100)]
     assert fit_error_map(r, [np.zeros((100, 22))], [np.zeros((100, 11))], [np.ones(100, dtype=bool)]) is None

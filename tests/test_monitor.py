@@ -49,9 +49,9 @@ def end_stop_log():
     return _log(None, profile="square", duration=8.0, seed=5, amplitude_v=2.5, frequency_hz=0.25)
 
 
-def _run(diagnoser, log, sizes):
+def _run(diagnoser, log, sizes, pipelined=False):
     name, channels, t, sig = log
-    m = Monitor(diagnoser, name, channels, file="x")
+    m = Monitor(diagnoser, name, channels, file="x", pipelined=pipelined)
     events, a, i = [], 0, 0
     while a < len(t):
         b = a + sizes[i % len(sizes)]
@@ -66,6 +66,18 @@ def test_chunk_size_never_changes_the_events_or_the_result(diagnoser, faulty_log
     for log in (faulty_log_with_gap, end_stop_log):
         whole = _run(diagnoser, log, [len(log[2])])
         assert _run(diagnoser, log, [size]) == whole
+
+
+@pytest.mark.parametrize("size", [7, 4096])
+def test_the_pipelined_filter_gives_the_same_events_and_result(diagnoser, faulty_log_with_gap, end_stop_log, size):
+    """analyze runs the filter over the next piece on a thread while it evaluates this one: the
+    events (in the samples' order: the gap, the detection, the alarm) and the result are the same."""
+    for log in (faulty_log_with_gap, end_stop_log):
+        plain = _run(diagnoser, log, [size])
+        piped = _run(diagnoser, log, [size], pipelined=True)
+        assert piped == plain
+    events, _ = _run(diagnoser, faulty_log_with_gap, [size], pipelined=True)
+    assert [e["event"] for e in events] == ["gap", "detection", "alarm"]
 
 
 def test_the_faulty_log_is_diagnosed_with_its_gap_reported(diagnoser, faulty_log_with_gap, end_stop_log):

@@ -59,53 +59,58 @@ def features(zs, u_open, P, F, stroke, Mf, Vf):
     n = zs.shape[0]
     f5 = np.empty(NZ)
     z = np.empty(NZ)
-    ps, pa = P[P_PS], P[P_PATM]
     for k in range(n):
         for i in range(NZ):
             z[i] = zs[k, i]
-        u = u_open[k]
-        derivatives(z, u, False, P, F, f5)  # eq. (10)-(12) without the Jacobian the filter needs
-        s, v = z[4], z[3]
-        pp, pn = max(z[0], 1.0), max(z[1], 1.0)
-        dpp, dpn, acc = f5[0] * 1e-6, f5[1] * 1e-6, f5[3] * 0.1
-        du = (u - s) if np.isfinite(u) else 0.0  # the spool's lag behind its command
-        d_end = min(z[2], stroke - z[2])
-        near = math.exp(-max(d_end, 0.0) / NEAR_END_M)
-        sp, sm = max(s, 0.0), max(-s, 0.0)
-        r1, r2, r3, r4 = min(pp / ps, 1.0), min(pa / pp, 1.0), min(pn / ps, 1.0), min(pa / pn, 1.0)
-        Mf[k, 0] = 1.0
-        Mf[k, 1] = sp
-        Mf[k, 2] = sp * r1
-        Mf[k, 3] = sp * r1 * r1
-        Mf[k, 4] = sm
-        Mf[k, 5] = sm * r2
-        Mf[k, 6] = sm * r2 * r2
-        Mf[k, 7] = sm * r3
-        Mf[k, 8] = sm * r3 * r3
-        Mf[k, 9] = sp * r4
-        Mf[k, 10] = sp * r4 * r4
-        Mf[k, 11] = dpp
-        Mf[k, 12] = dpn
-        Mf[k, 13] = 10.0 * v
-        Mf[k, 14] = math.tanh(v / 0.005)
-        Mf[k, 15] = math.copysign(math.exp(-abs(v) / 0.02), v)
-        Mf[k, 16] = acc
-        Mf[k, 17] = (z[0] - z[1]) * 1e-5
-        Mf[k, 18] = (z[0] + z[1]) * 1e-5
-        Mf[k, 19] = z[2] / stroke - 0.5
-        Mf[k, 20] = near
-        Mf[k, 21] = du
-        Vf[k, 0] = 1.0
-        Vf[k, 1] = dpp * dpp
-        Vf[k, 2] = dpn * dpn
-        Vf[k, 3] = acc * acc
-        Vf[k, 4] = abs(s)
-        Vf[k, 5] = s * s
-        Vf[k, 6] = 100.0 * v * v
-        Vf[k, 7] = near
-        Vf[k, 8] = du * du
-        Vf[k, 9] = math.exp(-abs(v) / 0.01)  # near sticking: the friction law's knee
-        Vf[k, 10] = math.exp(-abs(v) / 0.05) * abs(s)  # breakaway under a driven spool
+        _feature_row(z, u_open[k], P, F, stroke, f5, Mf[k], Vf[k])
+
+
+@njit(cache=True, inline="always")
+def _feature_row(z, u, P, F, stroke, f5, Mf, Vf):
+    """`features` at one prior z (NZ,) and opening command u, into the rows Mf (N_MEAN,), Vf (N_VAR,)."""
+    ps, pa = P[P_PS], P[P_PATM]
+    derivatives(z, u, False, P, F, f5)  # eq. (10)-(12) without the Jacobian the filter needs
+    s, v = z[4], z[3]
+    pp, pn = max(z[0], 1.0), max(z[1], 1.0)
+    dpp, dpn, acc = f5[0] * 1e-6, f5[1] * 1e-6, f5[3] * 0.1
+    du = (u - s) if np.isfinite(u) else 0.0  # the spool's lag behind its command
+    d_end = min(z[2], stroke - z[2])
+    near = math.exp(-max(d_end, 0.0) / NEAR_END_M)
+    sp, sm = max(s, 0.0), max(-s, 0.0)
+    r1, r2, r3, r4 = min(pp / ps, 1.0), min(pa / pp, 1.0), min(pn / ps, 1.0), min(pa / pn, 1.0)
+    Mf[0] = 1.0
+    Mf[1] = sp
+    Mf[2] = sp * r1
+    Mf[3] = sp * r1 * r1
+    Mf[4] = sm
+    Mf[5] = sm * r2
+    Mf[6] = sm * r2 * r2
+    Mf[7] = sm * r3
+    Mf[8] = sm * r3 * r3
+    Mf[9] = sp * r4
+    Mf[10] = sp * r4 * r4
+    Mf[11] = dpp
+    Mf[12] = dpn
+    Mf[13] = 10.0 * v
+    Mf[14] = math.tanh(v / 0.005)
+    Mf[15] = math.copysign(math.exp(-abs(v) / 0.02), v)
+    Mf[16] = acc
+    Mf[17] = (z[0] - z[1]) * 1e-5
+    Mf[18] = (z[0] + z[1]) * 1e-5
+    Mf[19] = z[2] / stroke - 0.5
+    Mf[20] = near
+    Mf[21] = du
+    Vf[0] = 1.0
+    Vf[1] = dpp * dpp
+    Vf[2] = dpn * dpn
+    Vf[3] = acc * acc
+    Vf[4] = abs(s)
+    Vf[5] = s * s
+    Vf[6] = 100.0 * v * v
+    Vf[7] = near
+    Vf[8] = du * du
+    Vf[9] = math.exp(-abs(v) / 0.01)  # near sticking: the friction law's knee
+    Vf[10] = math.exp(-abs(v) / 0.05) * abs(s)  # breakaway under a driven spool
 
 
 @njit(cache=True)
@@ -115,50 +120,104 @@ def whiten(r, Mf, Vf, mask, beta, gamma, ar, sd, lo, hi, hist):
     Masked or missing samples give NaN and restart the AR history (what follows a masked
     stretch is not predicted from before it)."""
     n, m = r.shape
-    p = ar.shape[1]
-    nm, nv = Mf.shape[1], Vf.shape[1]
     w = np.full((n, m), np.nan)
+    mc, vc = np.empty(Mf.shape[1]), np.empty(Vf.shape[1])
     for k in range(n):
+        _clip_row(Mf[k], Vf[k], lo, hi, mc, vc)
         for j in range(m):
-            rk = r[k, j]
-            if mask[k] or not np.isfinite(rk):
-                for i in range(p):
-                    hist[j, i] = 0.0
-                continue
-            mu = 0.0
-            for i in range(nm):
-                mu += beta[j, i] * min(max(Mf[k, i], lo[i]), hi[i])
-            var = 0.0
-            for i in range(nv):
-                var += gamma[j, i] * min(max(Vf[k, i], lo[nm + i]), hi[nm + i])
-            x = (rk - mu) / math.sqrt(max(var, VAR_FLOOR))
-            pred = 0.0
-            for i in range(p):
-                pred += ar[j, i] * hist[j, i]
-            for i in range(p - 1, 0, -1):
-                hist[j, i] = hist[j, i - 1]
-            if p:
-                hist[j, 0] = x
-            w[k, j] = (x - pred) / sd[j]
+            w[k, j] = _whiten_sample(j, r[k, j], mask[k], mc, vc, beta, gamma, ar, sd, hist)
     return w
+
+
+@njit(cache=True, inline="always")
+def _clip_row(Mf, Vf, lo, hi, mc, vc):
+    """The feature rows clipped to the training range (the map is not extrapolated)."""
+    nm = Mf.shape[0]
+    for i in range(nm):
+        mc[i] = min(max(Mf[i], lo[i]), hi[i])
+    for i in range(Vf.shape[0]):
+        vc[i] = min(max(Vf[i], lo[nm + i]), hi[nm + i])
+
+
+@njit(cache=True, inline="always")
+def _whiten_sample(j, rk, masked, mc, vc, beta, gamma, ar, sd, hist):
+    """`whiten` of channel j's residual rk at one sample with clipped feature rows mc, vc (NaN if masked)."""
+    p = ar.shape[1]
+    if masked or not np.isfinite(rk):
+        for i in range(p):
+            hist[j, i] = 0.0
+        return np.nan
+    mu = 0.0
+    for i in range(mc.shape[0]):
+        mu += beta[j, i] * mc[i]
+    var = 0.0
+    for i in range(vc.shape[0]):
+        var += gamma[j, i] * vc[i]
+    x = (rk - mu) / math.sqrt(max(var, VAR_FLOOR))
+    pred = 0.0
+    for i in range(p):
+        pred += ar[j, i] * hist[j, i]
+    for i in range(p - 1, 0, -1):
+        hist[j, i] = hist[j, i - 1]
+    if p:
+        hist[j, 0] = x
+    return (x - pred) / sd[j]
 
 
 @njit(cache=True)
 def count_outside(Mf, Vf, mask, lo, hi):
     """(unmasked samples, those with a feature beyond the training range by more than 5 % of it)."""
-    nm = Mf.shape[1]
     judged = outside = 0
     for k in range(Mf.shape[0]):
         if mask[k]:
             continue
         judged += 1
-        for i in range(nm + Vf.shape[1]):
-            f = Mf[k, i] if i < nm else Vf[k, i - nm]
-            margin = 0.05 * max(hi[i] - lo[i], 1e-9)
-            if f < lo[i] - margin or f > hi[i] + margin:
-                outside += 1
-                break
+        if _outside(Mf[k], Vf[k], lo, hi):
+            outside += 1
     return judged, outside
+
+
+@njit(cache=True, inline="always")
+def _outside(Mf, Vf, lo, hi):
+    nm = Mf.shape[0]
+    for i in range(nm + Vf.shape[0]):
+        f = Mf[i] if i < nm else Vf[i - nm]
+        margin = 0.05 * max(hi[i] - lo[i], 1e-9)
+        if f < lo[i] - margin or f > hi[i] + margin:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def normalise_whiten(innov, svar, cols, mean, std, zs, u_open, P, F, stroke, mask, active, beta, gamma, ar, sd, lo,
+                     hi, hist, counts):
+    """Diagnoser.normalise, features, count_outside and whiten in one pass, without the (n, 33)
+    feature arrays: x (n, m) of the raw innovations' used columns ``cols``, normalised by the
+    calibration's mean and std, and for the ``active`` channels (those with a map) whitened.
+    counts (2,): judged and outside samples, added to. The same arithmetic as the separate steps."""
+    n = innov.shape[0]
+    m = cols.shape[0]
+    x = np.empty((n, m))
+    f5 = np.empty(NZ)
+    z = np.empty(NZ)
+    mf, vf = np.empty(N_MEAN), np.empty(N_VAR)
+    mc, vc = np.empty(N_MEAN), np.empty(N_VAR)
+    for k in range(n):
+        for j in range(m):
+            c = cols[j]
+            x[k, j] = (innov[k, c] / math.sqrt(svar[k, c]) - mean[j]) / std[j]
+        for i in range(NZ):
+            z[i] = zs[k, i]
+        _feature_row(z, u_open[k], P, F, stroke, f5, mf, vf)
+        if not mask[k]:
+            counts[0] += 1
+            if _outside(mf, vf, lo, hi):
+                counts[1] += 1
+        _clip_row(mf, vf, lo, hi, mc, vc)
+        for j in range(m):
+            if active[j]:
+                x[k, j] = _whiten_sample(j, x[k, j], mask[k], mc, vc, beta, gamma, ar, sd, hist)
+    return x
 
 
 @dataclass
@@ -291,6 +350,20 @@ class Whitener:
             if a:
                 out[:, j] = w[:, j]
         return out
+
+    def push_raw(self, innov: np.ndarray, svar: np.ndarray, used: np.ndarray, mean: np.ndarray, std: np.ndarray,
+                 zs: np.ndarray, u_open: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """``push`` of the normalised innovations of the ``used`` channels (calibration mean and
+        std), computed from the raw innovations and their variances in the same compiled pass."""
+        counts = np.zeros(2, dtype=np.int64)
+        x = normalise_whiten(innov, svar, np.flatnonzero(used), np.ascontiguousarray(mean, dtype=float),
+                             np.ascontiguousarray(std, dtype=float), zs, np.ascontiguousarray(u_open, dtype=float),
+                             self.model.params, self.F, self.model.stroke, np.ascontiguousarray(mask),
+                             np.array(self.active, dtype=np.bool_), self.beta, self.gamma, self.ar, self.sd, self.lo,
+                             self.hi, self.hist, counts)
+        self.n_judged += int(counts[0])
+        self.n_outside += int(counts[1])
+        return x
 
     def _count_outside(self, Mf: np.ndarray, Vf: np.ndarray, mask: np.ndarray) -> None:
         judged, outside = count_outside(Mf, Vf, np.ascontiguousarray(mask), self.lo, self.hi)

@@ -102,7 +102,8 @@ class Monitor:
     """Diagnoses one actuator's samples as they come (module docstring)."""
 
     def __init__(self, diagnoser, actuator: str, channels, *, file: str = "<stream>", null_v: float | None = None,
-                 metadata: dict | None = None, keep_traces: bool = False, lookback_s: float = LOOKBACK_S):
+                 metadata: dict | None = None, keep_traces: bool = False, lookback_s: float = LOOKBACK_S,
+                 pipelined: bool = False):
         from .pipeline import Plausibility
 
         self.diag, self.model = diagnoser, diagnoser.model
@@ -138,6 +139,15 @@ class Monitor:
         self.isolated = False
         self._traces: list = []
         self.notes: list[str] = []
+        # Pipelined (analyze): the compiled filter over a piece runs on a thread (it holds no
+        # interpreter lock) while this thread evaluates the piece before it; the events of a push
+        # then come with the next push or at close(). Not for watch, whose decisions must not wait.
+        self._pool = None
+        if pipelined:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"pneudiag-filter-{actuator}")
+        self._inflight: tuple | None = None
 
     # -- input ------------------------------------------------------------------------------
     def push(self, t, signals: dict) -> list[dict]:
@@ -210,6 +220,7 @@ class Monitor:
         bounds = sorted(set([0, len(t)] + holes))
         for a, b in zip(bounds[:-1], bounds[1:]):
             if a in holes:
+                events += self._drain()  # events keep the samples' order
                 events.append(self._restart(float(t[a - 1]) if a else self.last_processed_t, float(t[a])))
             for c in range(a, b, step):
                 d = min(b, c + step)
@@ -231,17 +242,36 @@ class Monitor:
 
         n = len(t)
         u, Y = engine_arrays(sig, n, self.model, self.null)
-        if getattr(self, "_restart_pending", False):
-            self.stage.start(Block(t[:1], u[:1], Y[:1], np.zeros(1, dtype=bool)))
-            self._restart_pending = False
+        restart = getattr(self, "_restart_pending", False)
+        self._restart_pending = False
         mask = self.masker.push(t, sig.get("position"), Y)
         self.plaus.push(sig, self.model.p_atm)
         supply = sig.get("supply_pressure") if self.has_supply else None
-        x, zs, _, _ = self.stage.push(Block(t, u, Y, mask, supply))
+        block = Block(t, u, Y, mask, supply)
+        first = Block(t[:1], u[:1], Y[:1], np.zeros(1, dtype=bool)) if restart else None
+        if self._pool is None:
+            return self._finish_piece(t, sig, block, self.stage.run_filter(block, first), restart)
+        job = self._pool.submit(self.stage.run_filter, block, first)
+        events = self._drain()  # the piece before this one, while the filter runs over this one
+        self._inflight = (t, sig, block, job, restart)
+        return events
+
+    def _drain(self) -> list[dict]:
+        """Evaluate the piece whose filter is running or done (pipelined), if any."""
+        if self._inflight is None:
+            return []
+        t, sig, block, job, restart = self._inflight
+        self._inflight = None
+        return self._finish_piece(t, sig, block, job.result(), restart)
+
+    def _finish_piece(self, t, sig, block, filtered, restart) -> list[dict]:
+        n = len(t)
+        u, mask, supply = block.u_open, block.mask, block.supply
+        x, zs, _, _ = self.stage.finish(block, filtered, restart)
         if self.supply_drop is not None:
             self.supply_drop.push(t, supply)
         k0 = self.n
-        self.hist.append(t, u, Y, mask, zs, supply)
+        self.hist.append(t, u, block.Y, mask, zs, supply)
         self.n += n
         self.t_end = float(t[-1])
         if self.keep_traces:
@@ -368,6 +398,8 @@ class Monitor:
         self.closing_events = []
         if not self.started and self._pending:
             self.closing_events += self._start(at_close=True)
+        self.closing_events += self._drain()
+        self.shutdown()
         if self.started and self.state == ISOLATING:
             self.closing_events += self._isolate(at_close=True)
         n = self.n
@@ -422,6 +454,12 @@ class Monitor:
         if drop is not None and res.status != "error":  # a measured supply drop, first
             res.status, res.faults = "faulty", [drop] + res.faults
         return res
+
+    def shutdown(self) -> None:
+        """Stop the pipelined filter's thread (close() does; a caller giving up on a monitor should)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
 
     def _build_traces(self) -> Traces:
         rows = [r for r in self._traces if r[1] is not None]

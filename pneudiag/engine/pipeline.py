@@ -154,6 +154,10 @@ class Diagnoser:
         mean, std = self._norm_arrays(tuple(gen.residual_names))
         return (raw - mean) / std
 
+    def norm_arrays(self, gen: KalmanResidual) -> tuple[np.ndarray, np.ndarray]:
+        """The healthy mean and standard deviation of each of the filter's residuals."""
+        return self._norm_arrays(tuple(gen.residual_names))
+
     def _norm_arrays(self, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
         """Each residual's healthy mean and standard deviation (calibration), as arrays; cached."""
         cache = self.__dict__.setdefault("_norm_cache", {})
@@ -193,7 +197,7 @@ class Diagnoser:
         from .monitor import Monitor
 
         mon = Monitor(self, act.name, act.channels, file=file, null_v=null_v, metadata=metadata,
-                      keep_traces=self.keep_traces)
+                      keep_traces=self.keep_traces, pipelined=True)
         mon.push(act.time_s, act.signals)
         return mon.close()
 

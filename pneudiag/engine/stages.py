@@ -118,10 +118,29 @@ class ResidualStage:
 
     def push(self, block):
         """Normalised residuals (n, m), prior states (n, 5), raw innovations and their variances."""
+        return self.finish(block, self.run_filter(block))
+
+    def run_filter(self, block, restart_from=None):
+        """The compiled filter over ``block``, continued from the last chunk's (z, P), or restarted
+        from the readings of ``restart_from`` (a time gap). Touches only the filter's state, so a
+        Monitor may run it on a thread for the next chunk while ``finish`` works on this one."""
+        if restart_from is not None:
+            from .kalman import initial_state
+
+            self.z, self.P = initial_state(self.diagnoser.model, restart_from)
         innov, svar, _, _, zs, self.z, self.P = self.gen.run_full(block, self.z, self.P)
-        x = self.diagnoser.normalise(self.gen, innov, svar)
-        if self.whitener.any:
-            x = self.whitener.push(x, zs, block.u_open, block.mask)
+        return innov, svar, zs
+
+    def finish(self, block, filtered, restarted: bool = False):
+        """``push``'s normalisation and whitening of ``run_filter``'s output, chunk after chunk in order."""
+        innov, svar, zs = filtered
+        if restarted:
+            self.whitener.reset()
+        if self.whitener.any:  # normalised and whitened in one compiled pass (engine.modelerror)
+            mean, std = self.diagnoser.norm_arrays(self.gen)
+            x = self.whitener.push_raw(innov, svar, self.gen.used, mean, std, zs, block.u_open, block.mask)
+        else:
+            x = self.diagnoser.normalise(self.gen, innov, svar)
         return x, zs, innov, svar
 
 
