@@ -219,3 +219,48 @@ def test_analyze_uses_processes_only_when_the_batch_pays_for_them(tmp_path, monk
     assert batch.worth_processes(small, 2) == 2
     monkeypatch.setattr(batch, "PARALLEL_MIN_BYTES", 2000)
     assert batch.worth_processes(small, None) == 2  # one per core
+
+
+class _CrashOn:
+    """Analyzer settings whose worker-side analyzer dies (no Python exception: the process ends)
+    on a file named crash*.csv, as a crash below Python would."""
+
+    def __init__(self, settings):
+        self.settings = settings
+
+    def build(self):
+        analyzer = self.settings.build()
+        plain = analyzer.analyze_file
+
+        def analyze_file(path, progress=None):
+            import multiprocessing
+            import os
+
+            if Path(path).name.startswith("crash") and multiprocessing.parent_process() is not None:
+                os._exit(7)
+            return plain(path, progress)
+
+        analyzer.analyze_file = analyze_file
+        return analyzer
+
+
+def test_the_workers_path_gives_the_inline_results_and_a_crash_costs_only_its_file(logs, tmp_path):
+    import shutil
+
+    from pneudiag.batch import AnalyzerSettings, analyze_files
+    from pneudiag.engine.rules import load_rules
+    from pneudiag.model.params import Rig
+
+    files = [logs / "healthy.csv", logs / "leak.csv", logs / "broken.csv"]
+    settings = AnalyzerSettings(Rig(), load_rules(None), None, 2.0, False, False)
+    inline = analyze_files(files, settings, 1)
+    by_workers = analyze_files(files, settings, 2, calling_process_works=False)
+    assert [r.to_json() for r in by_workers] == [r.to_json() for r in inline]
+    assert [r.status for r in inline] == ["healthy", "faulty", "error"]
+    crash = tmp_path / "crash.csv"
+    shutil.copy(logs / "healthy.csv", crash)
+    done = []
+    out = analyze_files([crash] + files, _CrashOn(settings), 2, done.append, calling_process_works=False)
+    assert out[0].status == "error" and "crashed" in out[0].error and out[0].file == str(crash)
+    assert [r.to_json() for r in out[1:]] == [r.to_json() for r in inline]  # the rest, by this process
+    assert sorted(map(str, done)) == sorted(map(str, [crash] + files))

@@ -66,8 +66,9 @@ def analyze_command(
     no_header: bool = NO_HEADER_OPTION,
     sample_tolerance: Optional[float] = TOLERANCE_OPTION,
     jobs: Optional[int] = typer.Option(None, "--jobs", "-j", min=1,
-                                       help="Processes for several files (one log runs on one core). Default: one per "
-                                            "core once the logs total 16 MiB or more, else this process alone."),
+                                       help="Processes for several files (one log runs on one core; this process works "
+                                            "too, the others join as they start). Default: one per core once the logs "
+                                            "total 4 MiB or more, else this process alone."),
 ) -> int:
     if fmt not in FORMATS:
         raise UsageError(f"--format {fmt}: use one of {', '.join(FORMATS)}")
