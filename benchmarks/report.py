@@ -123,14 +123,19 @@ def stop(procs) -> None:
 
 def speed(args) -> dict:
     work = Path(args.work or tempfile.mkdtemp(prefix="pneudiag-bench-"))
-    bases = simulate_logs(work / "bases", args.distinct, args.duration)
     logs = work / "logs"
-    shutil.rmtree(logs, ignore_errors=True)
-    fan_out(bases, logs, args.logs)
+    bases = sorted((work / "bases").glob("base*.csv"))
+    if not (args.reuse and len(bases) == args.distinct and len(list(logs.glob("log*.csv"))) == args.logs):
+        bases = simulate_logs(work / "bases", args.distinct, args.duration)
+        shutil.rmtree(logs, ignore_errors=True)
+        fan_out(bases, logs, args.logs)
     base_cmd = [sys.executable, "-m", "pneudiag", "report", str(logs)]
     out = {"logs": args.logs, "duration_s": args.duration, "distinct_simulated": args.distinct, "cpus": os.cpu_count(),
            "load_average_at_start": os.getloadavg()}
+    runners = set(args.runners.split(","))
     for name, extra in (("jobs1", ["--jobs", "1"]), ("jobs2", ["--jobs", "2"])):
+        if name not in runners:
+            continue
         d = work / name
         shutil.rmtree(d, ignore_errors=True)
         out[name] = timed(base_cmd + ["--out", str(d)] + extra)
@@ -138,7 +143,7 @@ def speed(args) -> dict:
         if name == "jobs1":
             out["rerun_nothing_new"] = timed(base_cmd + ["--out", str(d)] + extra)
             print("rerun", out["rerun_nothing_new"], flush=True)
-    if not args.no_dask:
+    if not args.no_dask and "dask" in runners:
         address, procs = start_cluster(2)
         try:
             d = work / "dask2"
@@ -147,10 +152,12 @@ def speed(args) -> dict:
             print("dask2", out["dask2"], flush=True)
         finally:
             stop(procs)
-        a, b = (json.loads((work / n / "health.json").read_text()) for n in ("jobs1", "dask2"))
+        local = "jobs1" if (work / "jobs1" / "health.json").exists() else "jobs2"
+        a, b = (json.loads((work / n / "health.json").read_text()) for n in (local, "dask2"))
         keep = lambda doc: {k: v for k, v in doc.items() if k not in ("generated", "run", "state", "figures")}
         out["dask_report_equals_local"] = keep(a) == keep(b)
-    out["hash_1000_files"] = hashing_1000(bases, work)
+    if "hash" in runners:
+        out["hash_1000_files"] = hashing_1000(bases, work)
     return out
 
 
@@ -235,6 +242,9 @@ def main() -> None:
     s.add_argument("--distinct", type=int, default=10)
     s.add_argument("--duration", type=float, default=60.0)
     s.add_argument("--no-dask", action="store_true")
+    s.add_argument("--runners", default="jobs1,jobs2,dask,hash",
+                   help="which to run, of jobs1 (with the rerun), jobs2, dask, hash (default: all)")
+    s.add_argument("--reuse", action="store_true", help="keep the logs already fanned out in --work")
     s.add_argument("--work")
     f = sub.add_parser("forecast")
     f.add_argument("--seeds", type=int, default=3)
