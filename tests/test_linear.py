@@ -356,3 +356,30 @@ def test_stribeck_friction_peaks_at_breakaway_and_decays_to_coulomb():
     assert slow == pytest.approx((model.coulomb + 6.0 * np.exp(-(4 * ve / 0.02) ** 2)) * np.tanh(4.0), rel=1e-12)
     assert fast == pytest.approx(model.coulomb, rel=1e-6)
     assert float(model.friction(-0.3)) == pytest.approx(-float(model.friction(0.3)))
+
+
+# --- a lapped valve with a non-linear flow characteristic (valve.lap, valve.flow_exponent) ----
+
+LAPPED = {"overlap": Rig().with_(valve=Valve(lap=0.03, flow_exponent=1.4)),
+          "underlap": Rig().with_(valve=Valve(lap=-0.03, flow_exponent=1.4)),
+          "underlap_linear": Rig().with_(valve=Valve(lap=-0.02))}
+
+
+@pytest.mark.parametrize("rig_name", LAPPED)
+@pytest.mark.parametrize("point", POINTS[1:], ids=lambda p: f"v{p.velocity_m_per_s:g}_u{p.command_V}")
+def test_jacobian_of_a_lapped_valve_matches_finite_differences(rig_name, point):
+    # B carries the edges' slope k e^(k-1) / (1 - lap) (model.valve.edge_opening).
+    model = ActuatorModel(LAPPED[rig_name])
+    lin = linearise(model, point)
+    A, B, f0 = numeric_linearisation(model, point)
+    assert_close(lin.A, A)
+    assert_close(lin.B.T, B.T)
+    assert_close(lin.f0.reshape(1, -1), f0.reshape(1, -1), rtol=1e-12)
+
+
+def test_an_overlapped_valve_has_no_gain_at_its_null_and_an_underlapped_one_has():
+    point = OperatingPoint(4.0e5, 3.0e5, 0.05, 0.0, 5.0)
+    assert linearise(ActuatorModel(LAPPED["overlap"]), point).valve_gain_p == 0.0  # inside the dead band
+    under = linearise(ActuatorModel(LAPPED["underlap_linear"]), point).valve_gain_p
+    linear = linearise(ActuatorModel(Rig()), point).valve_gain_p
+    assert under > linear > 0.0  # both edges open at the null: twice the one-sided slope / (1 - lap), not its mean

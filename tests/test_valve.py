@@ -6,12 +6,17 @@ from the module's own helpers.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
-from pneudiag.model.valve import (LAMBDA1, LAMBDA2, P_CRIT, PR_LAMINAR, edge_area_slopes, edge_areas, flow_fn,
+from pneudiag.model.actuator import ActuatorModel
+from pneudiag.model.params import Rig
+from pneudiag.model.valve import (LAMBDA1, LAMBDA2, P_CRIT, PR_LAMINAR, edge_area_slopes, edge_areas, edges_and_slopes, flow_fn,
                                   flow_function, flow_function_and_slope, orifice, orifice_flow,
                                   orifice_flow_partials)
 
@@ -235,3 +240,91 @@ def test_command_above_null_pressurises_p_and_exhausts_n(model, s):
     expected = (orifice(AMAX * s + model.leak_area, model.p_supply, p, model.temp, model.b)[0]
                 - orifice(model.leak_area, p, model.p_atm, model.temp, model.b)[0])
     assert m_p == pytest.approx(expected, rel=1e-12)
+
+
+# --- the edges' lap and flow exponent (valve.lap, valve.flow_exponent) --------------------
+
+
+def edge_reference(s: float, lap: float, k: float) -> float:
+    """One edge's area by the equation, written out here: A_max max((s - lap) / (1 - lap), 0)^k + A_leak."""
+    return AMAX * max((s - lap) / (1.0 - lap), 0.0) ** k + LEAK
+
+
+@pytest.mark.parametrize("lap, k", [(0.03, 1.4), (-0.03, 1.4), (0.05, 1.0), (-0.02, 1.0), (0.0, 1.5)])
+@pytest.mark.parametrize("s", [-1.0, -0.6, -0.1, -0.01, 0.0, 0.01, 0.1, 0.6, 1.0])
+def test_edge_areas_follow_the_lapped_power_law(s, lap, k):
+    sp, pe, sn, ne = edge_areas(s, AMAX, LEAK, lap, k)
+    assert sp == pytest.approx(edge_reference(s, lap, k), rel=1e-13) and ne == sp
+    assert pe == pytest.approx(edge_reference(-s, lap, k), rel=1e-13) and sn == pe
+
+
+def test_lap_and_exponent_where_the_edges_open():
+    # An overlap of 3 %: both edges closed (leak only) inside the dead band, at the null too.
+    for s in (-0.03, -0.01, 0.0, 0.02, 0.03):
+        assert edge_areas(s, AMAX, LEAK, 0.03, 1.4) == (LEAK, LEAK, LEAK, LEAK)
+    # An underlap of 3 %: both edges already open at the null, by A_max (0.03 / 1.03)^k.
+    sp, pe, _, _ = edge_areas(0.0, AMAX, LEAK, -0.03, 1.0)
+    assert sp == pe == pytest.approx(AMAX * 0.03 / 1.03 + LEAK, rel=1e-13)
+    # Fully open is A_max whatever the lap and exponent.
+    assert edge_areas(1.0, AMAX, 0.0, 0.04, 1.5)[0] == pytest.approx(AMAX, rel=1e-13)
+    # k = 1.5 at a quarter opening: half the linear law's flow area (issue #7: the model was 2x).
+    assert edge_areas(0.25, AMAX, 0.0, 0.0, 1.5)[0] == pytest.approx(0.5 * edge_areas(0.25, AMAX, 0.0)[0], rel=1e-13)
+
+
+@pytest.mark.parametrize("lap, k", [(0.03, 1.4), (-0.03, 1.4), (0.05, 1.0), (-0.02, 1.0), (0.0, 2.0)])
+@pytest.mark.parametrize("s", [-0.6, -0.1, -0.04, 0.0, 0.04, 0.1, 0.6])
+def test_lapped_edge_slopes_match_finite_differences(s, lap, k):
+    h = 1e-6
+    plus, minus = np.array(edge_areas(s + h, AMAX, LEAK, lap, k)), np.array(edge_areas(s - h, AMAX, LEAK, lap, k))
+    assert np.allclose(edge_area_slopes(s, AMAX, lap, k), (plus - minus) / (2 * h), rtol=1e-6, atol=1e-12)
+
+
+@given(s=st.floats(-1.0, 1.0), lap=st.floats(-0.3, 0.3), k=st.floats(1.0, 3.0))
+@settings(max_examples=300, deadline=None)
+def test_edge_slopes_are_the_derivative_away_from_the_kinks(s, lap, k):
+    h = 1e-7
+    assume(abs(s - lap) > 1e-4 and abs(s + lap) > 1e-4)  # the edges open at s = lap and s = -lap: kinks for k = 1
+    plus, minus = np.array(edge_areas(s + h, AMAX, LEAK, lap, k)), np.array(edge_areas(s - h, AMAX, LEAK, lap, k))
+    slopes = np.array(edge_area_slopes(s, AMAX, lap, k))
+    assert np.allclose(slopes, (plus - minus) / (2 * h), rtol=1e-5, atol=1e-6 * AMAX)
+    a = edges_and_slopes(s, AMAX, LEAK, lap, k)
+    assert a[:4] == pytest.approx(edge_areas(s, AMAX, LEAK, lap, k), rel=1e-14)
+    assert a[4:] == pytest.approx(edge_area_slopes(s, AMAX, lap, k), rel=1e-14, abs=1e-30)
+
+
+def test_at_an_edges_opening_point_the_one_sided_slopes_are_averaged():
+    assert edge_area_slopes(0.03, AMAX, 0.03, 1.0)[0] == pytest.approx(0.5 * AMAX / 0.97, rel=1e-13)
+    assert edge_area_slopes(-0.03, AMAX, 0.03, 1.0)[1] == pytest.approx(-0.5 * AMAX / 0.97, rel=1e-13)
+    assert edge_area_slopes(0.03, AMAX, 0.03, 1.5)[0] == 0.0  # k > 1: the edge opens smoothly
+
+
+@pytest.mark.parametrize("s", [-1.0, -0.37, -1e-3, 0.0, 1e-3, 0.25, 1.0])
+def test_the_defaults_leave_the_edges_and_flows_unchanged_to_the_bit(s):
+    assert edge_areas(s, AMAX, LEAK) == edge_areas(s, AMAX, LEAK, 0.0, 1.0) == (
+        AMAX * max(s, 0.0) + LEAK, AMAX * max(-s, 0.0) + LEAK, AMAX * max(-s, 0.0) + LEAK, AMAX * max(s, 0.0) + LEAK)
+    up = AMAX if s > 0 else (0.0 if s < 0 else 0.5 * AMAX)
+    down = -AMAX if s < 0 else (0.0 if s > 0 else -0.5 * AMAX)
+    assert edge_area_slopes(s, AMAX) == edge_area_slopes(s, AMAX, 0.0, 1.0) == (up, down, down, up)
+    # The whole valve: a rig that states the defaults gives the default rig's flows, bit for bit,
+    # and both equal eq. (1) on the linear edges computed here.
+    rig = Rig()
+    stated = rig.with_(valve=dataclasses.replace(rig.valve, lap=0.0, flow_exponent=1.0))
+    m0, m1 = ActuatorModel(rig), ActuatorModel(stated)
+    for p in (2.0e5, 4.0e5, 6.5e5):
+        assert m0.flows(p, 3e5, s) == m1.flows(p, 3e5, s)
+        a_sp, a_pe = AMAX * max(s, 0.0) + LEAK, AMAX * max(-s, 0.0) + LEAK
+        expected = orifice(a_sp, m0.p_supply, p, m0.temp, m0.b)[0] - orifice(a_pe, p, m0.p_atm, m0.temp, m0.b)[0]
+        assert m0.flows(p, 3e5, s)[0] == expected
+
+
+def test_a_lapped_valve_changes_the_models_flow_as_the_edge_law_says():
+    rig = Rig()
+    lapped = ActuatorModel(rig.with_(valve=dataclasses.replace(rig.valve, lap=0.03, flow_exponent=1.4)))
+    p = 4.0e5
+    # Inside the overlap only the clearance leaks: the flow is the centred valve's.
+    assert lapped.flows(p, p, 0.02) == pytest.approx(lapped.flows(p, p, 0.0), rel=1e-12)
+    s = 0.3
+    a_sp = AMAX * ((s - 0.03) / 0.97) ** 1.4 + LEAK
+    expected = (orifice(a_sp, lapped.p_supply, p, lapped.temp, lapped.b)[0]
+                - orifice(LEAK, p, lapped.p_atm, lapped.temp, lapped.b)[0])
+    assert lapped.flows(p, p, s)[0] == pytest.approx(expected, rel=1e-12)

@@ -36,11 +36,12 @@ N_STATES = 5
 PP, PN, X, V, S = range(N_STATES)
 
 # Packed parameter vector, for the compiled kernels.
-# Fields 16-21 (polytropic index, load, Stribeck, Coulomb's pressure slope) were appended, so
-# older indices hold.
+# Fields 16-21 (polytropic index, load, Stribeck, Coulomb's pressure slope) and 22-23 (the valve
+# edges' lap and flow exponent) were appended, so older indices hold.
 (P_AREA_P, P_AREA_N, P_STROKE, P_V0P, P_V0N, P_MASS, P_VISC, P_COUL, P_VEPS, P_AMAX, P_ALEAK,
- P_B, P_TAU, P_PS, P_PATM, P_TEMP, P_POLY, P_LOAD, P_LOAD_SLOPE, P_STRIBECK, P_VSTRIBECK, P_COUL_P) = range(22)
-N_PARAMS = 22
+ P_B, P_TAU, P_PS, P_PATM, P_TEMP, P_POLY, P_LOAD, P_LOAD_SLOPE, P_STRIBECK, P_VSTRIBECK, P_COUL_P,
+ P_LAP, P_EXPO) = range(24)
+N_PARAMS = 24
 # Packed plant-fault vector (PlantFaults field order).
 F_GAIN, F_LEAK_P, F_LEAK_N, F_LEAK_INT, F_SUPPLY_DROP, F_FRICTION = range(6)
 
@@ -70,7 +71,7 @@ HEALTHY = PlantFaults()
 @njit(cache=True)
 def chamber_flows(pp, pn, s, P, F):
     """Net mass flow into chambers p and n (kg/s): eq. (1) on each of the seven paths."""
-    a_sp, a_pe, a_sn, a_ne = edge_areas(s, P[P_AMAX], P[P_ALEAK])
+    a_sp, a_pe, a_sn, a_ne = edge_areas(s, P[P_AMAX], P[P_ALEAK], P[P_LAP], P[P_EXPO])
     g, T, b, pa = F[F_GAIN], P[P_TEMP], P[P_B], P[P_PATM]
     ps = P[P_PS] - F[F_SUPPLY_DROP]
     m_int = orifice(F[F_LEAK_INT], pp, pn, T, b)[0]  # leaks: sharp-edged holes, the valve's b
@@ -223,6 +224,7 @@ class ActuatorModel:
         self.poly = c.polytropic_index
         self.grt = self.poly * R_AIR_J_PER_KG_K * sp.temperature_K  # n R T of eq. (10)-(11)
         self.max_area, self.leak_area = vl.max_orifice_area_m2, vl.null_leak_area_m2
+        self.lap, self.flow_exponent = vl.lap, vl.flow_exponent  # the edges' characteristic (valve.edge_opening)
         self.b, self.tau = vl.critical_pressure_ratio, vl.spool_time_constant_s
         self.null_v, self.half_range_v = vl.null_V, vl.half_range_V
         self.command_min_v, self.command_max_v = vl.command_min_V, vl.command_max_V
@@ -232,7 +234,7 @@ class ActuatorModel:
             self.area_p, self.area_n, self.stroke, self.v0_p, self.v0_n, self.mass, self.viscous,
             self.coulomb, self.v_eps, self.max_area, self.leak_area, self.b, self.tau,
             self.p_supply, self.p_atm, self.temp, self.poly, self.load, self.load_slope, self.stribeck,
-            self.v_stribeck, self.coulomb_p,
+            self.v_stribeck, self.coulomb_p, self.lap, self.flow_exponent,
         ])
 
     def volumes(self, x):

@@ -34,9 +34,9 @@ from scipy.linalg import expm
 
 from .actuator import (F_FRICTION, F_GAIN, F_LEAK_INT, F_LEAK_N, F_LEAK_P, F_SUPPLY_DROP, HEALTHY, P_AMAX, P_ALEAK,
                        P_AREA_N, P_AREA_P, P_B, P_LOAD, P_LOAD_SLOPE, P_MASS, P_PATM, P_POLY, P_PS, P_STROKE, P_TEMP,
-                       P_COUL_P, P_V0N, P_V0P, P_VEPS, P_VISC, ActuatorModel, PlantFaults, friction_level)
+                       P_COUL_P, P_EXPO, P_LAP, P_V0N, P_V0P, P_VEPS, P_VISC, ActuatorModel, PlantFaults, friction_level)
 from .params import R_AIR_J_PER_KG_K
-from .valve import _orifice_c, edge_area_slopes, edge_areas
+from .valve import _orifice_c, edges_and_slopes
 
 STATE_NAMES = ("pressure_p", "pressure_n", "position", "velocity")
 
@@ -96,8 +96,8 @@ def jacobian(pp, pn, x, v, s, P, F, smooth_coulomb, A, dfds, f0):
     T, b, pa = P[P_TEMP], P[P_B], P[P_PATM]
     ps = P[P_PS] - F[F_SUPPLY_DROP]
     gain = F[F_GAIN]
-    a_sp, a_pe, a_sn, a_ne = edge_areas(s, P[P_AMAX], P[P_ALEAK])
-    d_sp, d_pe, d_sn, d_ne = edge_area_slopes(s, P[P_AMAX])
+    # The edges' areas and their slopes in s (valve.edge_opening: lap and flow exponent).
+    a_sp, a_pe, a_sn, a_ne, d_sp, d_pe, d_sn, d_ne = edges_and_slopes(s, P[P_AMAX], P[P_ALEAK], P[P_LAP], P[P_EXPO])
     # Flow per unit area on each metering edge, so area slopes give d m_dot / d s directly
     # (orifice(1.0, ...) and orifice(area, ...), with 1 / sqrt(R T) computed once).
     c1 = 1.0 / math.sqrt(R_AIR_J_PER_KG_K * T)

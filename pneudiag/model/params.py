@@ -90,6 +90,13 @@ class Valve:
     critical_pressure_ratio: float = 0.5283
     # MPYE step response ~ 100 Hz bandwidth => first-order spool lag of ~3 ms.
     spool_time_constant_s: float = 0.003
+    # The metering edges' characteristic near the null (model.valve.edge_opening): an edge's area
+    # is A_max max((+-s - lap) / (1 - lap), 0)^k + A_leak. lap: where the edge starts to open, a
+    # fraction of the half-stroke (> 0 overlap, a dead band; < 0 underlap; real spools a few %);
+    # flow_exponent k: the flow's rise over the opening (1 linear; 1-1.5 for round ports). The
+    # defaults are the linear edge that opens at the null, the MPYE's datasheet idealisation.
+    lap: float = 0.0
+    flow_exponent: float = 1.0
 
     @property
     def half_range_V(self) -> float:

@@ -158,22 +158,89 @@ def orifice_flow(area_m2, p_from_pa, p_to_pa, temperature_k, b: float = P_CRIT):
     return orifice_flow_partials(area_m2, p_from_pa, p_to_pa, temperature_k, b)[0]
 
 
+@njit(cache=True, inline="always")
+def edge_opening(s_dir, lap, exponent):
+    """e^k of one metering edge and d(e^k)/d s_dir, e = max((s_dir - lap) / (1 - lap), 0).
+
+    ``s_dir`` is the spool opening in the edge's own direction (+s or -s). The lap (a fraction
+    of the half-stroke) moves where the edge starts to open: lap > 0 an overlap (a dead band
+    around the null), lap < 0 an underlap (the edge already open at the null); dividing by
+    1 - lap keeps e = 1 at full opening, so A_max stays the fully open area. The exponent
+    k >= 1 is the non-linear rise of a real spool's flow near the null (round ports, a
+    flow-shaping notch): with k = 1.5 the flow at a quarter opening is half of the linear law's.
+    At e = 0 exactly the slope is the mean of the one-sided slopes (0 and k e^(k-1) / (1 - lap)),
+    which for k = 1 is half the open slope and for k > 1 is 0.
+    """
+    w = 1.0 / (1.0 - lap)
+    e = (s_dir - lap) * w
+    if e < 0.0:
+        return 0.0, 0.0
+    if e == 0.0:
+        return 0.0, (0.5 * w if exponent == 1.0 else 0.0)
+    if exponent == 1.0:
+        return e, w
+    ek = math.exp(exponent * math.log(e))  # e^k
+    return ek, exponent * ek / e * w  # d(e^k)/ds = k e^(k-1) / (1 - lap)
+
+
 @njit(cache=True)
-def edge_areas(s, max_area, leak_area):
+def _edge_opening_arrays(s_dir, lap, exponent):
+    out = np.empty(s_dir.size)
+    for i in range(s_dir.size):
+        out[i] = edge_opening(s_dir[i], lap, exponent)[0]
+    return out
+
+
+def edge_opening_array(s_dir, lap: float = 0.0, exponent: float = 1.0) -> np.ndarray:
+    """e(s_dir)^k of edge_opening, vectorised (the fit's chamber mass balances)."""
+    s_dir = np.asarray(s_dir, dtype=float)
+    if lap == 0.0 and exponent == 1.0:
+        return np.maximum(s_dir, 0.0)
+    return _edge_opening_arrays(np.ascontiguousarray(s_dir).reshape(-1), float(lap), float(exponent)).reshape(s_dir.shape)
+
+
+@njit(cache=True)
+def edge_areas(s, max_area, leak_area, lap=0.0, exponent=1.0):
     """Effective areas of the four metering edges at spool opening ``s`` in [-1, 1].
 
     Returns (supply->p, p->exhaust, supply->n, n->exhaust); s > 0 opens supply->p and
-    n->exhaust (CONTRACT.md §1). Each edge also leaks through the spool's underlap, which
-    holds the chambers at mid pressure when the valve is centred.
+    n->exhaust (CONTRACT.md §1). Each edge also leaks through the spool's radial clearance,
+    which holds the chambers at mid pressure when the valve is centred:
+        A_edge = A_max e(+-s)^k + A_leak,   e(s) = max((s - lap) / (1 - lap), 0)   (edge_opening)
+    With lap = 0 and k = 1 (the defaults) this is A_max max(+-s, 0) + A_leak, computed the
+    same way to the bit (the fast path the per-sample filters take).
     """
-    pos = max_area * max(s, 0.0) + leak_area
-    neg = max_area * max(-s, 0.0) + leak_area
+    if lap == 0.0 and exponent == 1.0:
+        pos = max_area * max(s, 0.0) + leak_area
+        neg = max_area * max(-s, 0.0) + leak_area
+        return pos, neg, neg, pos
+    pos = max_area * edge_opening(s, lap, exponent)[0] + leak_area
+    neg = max_area * edge_opening(-s, lap, exponent)[0] + leak_area
     return pos, neg, neg, pos
 
 
 @njit(cache=True)
-def edge_area_slopes(s, max_area):
-    """d(edge area)/ds for the four edges; at exactly s = 0 the one-sided slopes are averaged."""
-    up = max_area if s > 0.0 else (0.0 if s < 0.0 else 0.5 * max_area)
-    down = -max_area if s < 0.0 else (0.0 if s > 0.0 else -0.5 * max_area)
+def edge_area_slopes(s, max_area, lap=0.0, exponent=1.0):
+    """d(edge area)/ds for the four edges; where an edge just opens (for lap = 0: exactly
+    s = 0) the one-sided slopes are averaged (edge_opening)."""
+    if lap == 0.0 and exponent == 1.0:
+        up = max_area if s > 0.0 else (0.0 if s < 0.0 else 0.5 * max_area)
+        down = -max_area if s < 0.0 else (0.0 if s > 0.0 else -0.5 * max_area)
+        return up, down, down, up
+    up = max_area * edge_opening(s, lap, exponent)[1]
+    down = -max_area * edge_opening(-s, lap, exponent)[1]  # d/ds of e(-s)^k
     return up, down, down, up
+
+
+@njit(cache=True)
+def edges_and_slopes(s, max_area, leak_area, lap, exponent):
+    """edge_areas and edge_area_slopes in one pass (one exp(log) per edge direction)."""
+    if lap == 0.0 and exponent == 1.0:
+        a = edge_areas(s, max_area, leak_area)
+        d = edge_area_slopes(s, max_area)
+        return a[0], a[1], a[2], a[3], d[0], d[1], d[2], d[3]
+    ep, dp = edge_opening(s, lap, exponent)
+    en, dn = edge_opening(-s, lap, exponent)
+    pos, neg = max_area * ep + leak_area, max_area * en + leak_area
+    up, down = max_area * dp, -max_area * dn
+    return pos, neg, neg, pos, up, down, down, up
