@@ -44,7 +44,12 @@ _ALT_UNITS: dict[str, tuple[str, float]] = {
     "N_per_mm": ("N_per_m", 1e3),
     "N_per_bar": ("N_per_Pa", 1e-5),
 }
-_UNITLESS = {"through_rod", "critical_pressure_ratio", "polytropic_index", "hold_polytropic_index"}
+_UNITLESS = {"through_rod", "critical_pressure_ratio", "polytropic_index", "hold_polytropic_index", "lap", "flow_exponent"}
+# The valve edges' characteristic (model.valve.edge_opening): the lap, a fraction of the half-stroke
+# (negative: underlap), and the flow exponent k of e^k. Beyond these limits a spool valve is not
+# proportional any more (a dead band of half the stroke) or the law is not the valve's.
+LAP_RANGE = (-0.5, 0.5)  # open interval
+FLOW_EXPONENT_RANGE = (1.0, 3.0)  # closed
 # Optional in [valve]: K of eq. (15) from a datasheet; sets max_orifice_area_m2 (see with_valve_gain).
 GAIN_KEY = "gain_kg_per_s_per_V"
 # Optional in [valve]: ISO 6358 sonic conductance C of one fully open metering edge; sets
@@ -75,6 +80,15 @@ def _check_value(section: str, name: str, value, path: str) -> None:
                     "acceleration_resolution_m_per_s2", "stribeck_friction_N",
                     "coulomb_pressure_slope_N_per_Pa"}
     if name in SIGNED:
+        return
+    if name == "lap":
+        if not LAP_RANGE[0] < value < LAP_RANGE[1]:
+            raise RigError(path, key, f"must lie strictly between {LAP_RANGE[0]} and {LAP_RANGE[1]} (a fraction of the "
+                                      f"half-stroke; negative for an underlap), not {value}")
+        return
+    if name == "flow_exponent":
+        if not FLOW_EXPONENT_RANGE[0] <= value <= FLOW_EXPONENT_RANGE[1]:
+            raise RigError(path, key, f"must lie between {FLOW_EXPONENT_RANGE[0]} (linear) and {FLOW_EXPONENT_RANGE[1]}, not {value}")
         return
     if name == "critical_pressure_ratio":
         if not 0.0 < value < 1.0:
@@ -181,6 +195,9 @@ def rig_from_dict(data: dict, path: str = "<rig>") -> Rig:
     rig = Rig(name=data.get("name", Path(path).stem), description=data.get("description", ""),
               calibration=calibration, fit=fit, **sections)
     if valve_gain is not None:
+        if valve_gain_at_null(rig) <= 0.0:  # K scales the area; it cannot scale a zero
+            raise RigError(path, f"valve.{GAIN_KEY}", f"the valve has no gain at its null with lap = {rig.valve.lap:g} and "
+                           f"flow_exponent = {rig.valve.flow_exponent:g}: give max_orifice_area_m2 or the sonic conductance")
         rig = with_valve_gain(rig, float(valve_gain))
     _check_rig(rig, path)
     return rig

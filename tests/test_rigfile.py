@@ -132,6 +132,12 @@ def test_name_defaults_to_the_file_stem(tmp_path):
     ("[valve]\nsonic_conductance_m3_per_s_Pa = 5e-9\nmax_orifice_area_m2 = 2e-6\n",
      "valve.sonic_conductance_m3_per_s_Pa", "not both"),
     ("fit = 1\n", "fit", "must be a table"),
+    ("[valve]\nlap = 0.5\n", "valve.lap", "strictly between -0.5 and 0.5"),
+    ("[valve]\nlap = -0.7\n", "valve.lap", "strictly between -0.5 and 0.5"),
+    ('[valve]\nlap = "3 %"\n', "valve.lap", "finite number"),
+    ("[valve]\nflow_exponent = 0.9\n", "valve.flow_exponent", "between 1.0 (linear) and 3.0"),
+    ("[valve]\nflow_exponent = 3.5\n", "valve.flow_exponent", "between 1.0 (linear) and 3.0"),
+    (f"[valve]\nlap = 0.03\n{GAIN_KEY} = 1e-4\n", f"valve.{GAIN_KEY}", "no gain at its null"),
 ])
 def test_errors_name_the_key_and_the_file(tmp_path, text, key, words):
     path = write(tmp_path, text)
@@ -235,3 +241,27 @@ def test_a_plus_minus_10_volt_valve_is_a_valid_rig(tmp_path):
     p.write_text("[valve]\nnull_V = 0.0\ncommand_min_V = -10.0\ncommand_max_V = 10.0\n")
     v = load_rig(p).valve
     assert (v.command_min_V, v.null_V, v.command_max_V) == (-10.0, 0.0, 10.0) and v.half_range_V == 10.0
+
+
+def test_the_valve_edges_lap_and_exponent_round_trip_and_default_to_the_linear_edge(tmp_path):
+    assert (Rig().valve.lap, Rig().valve.flow_exponent) == (0.0, 1.0)
+    # A rig file written before the keys existed loads with the defaults.
+    old = write(tmp_path, "[valve]\nnull_V = 5.1\nmax_orifice_area_m2 = 2e-6\n", "old.toml")
+    v = load_rig(old).valve
+    assert (v.lap, v.flow_exponent, v.null_V) == (0.0, 1.0, 5.1)
+    rig = Rig().with_(valve=dataclasses.replace(Rig().valve, lap=-0.025, flow_exponent=1.35))
+    path = tmp_path / "lapped.toml"
+    save_rig(rig, path)
+    text = path.read_text(encoding="utf-8")
+    assert "lap = -0.025" in text and "flow_exponent = 1.35" in text
+    assert load_rig(path) == rig
+    # An underlapped valve has a gain at its null, so a datasheet K can set its area.
+    gained = load_rig(write(tmp_path, f"[valve]\nlap = -0.02\nflow_exponent = 1.2\n{GAIN_KEY} = 2e-4\n", "k.toml"))
+    assert valve_gain_at_null(gained) == pytest.approx(2e-4, rel=1e-9)
+
+
+def test_a_bad_lap_is_one_line_naming_the_file_and_key(tmp_path):
+    path = write(tmp_path, "[valve]\nlap = 0.6\n")
+    with pytest.raises(RigError) as exc:
+        load_rig(path)
+    assert "\n" not in str(exc.value) and str(exc.value).startswith(f"{path}: valve.lap: ")
