@@ -195,9 +195,6 @@ def rig_from_dict(data: dict, path: str = "<rig>") -> Rig:
     rig = Rig(name=data.get("name", Path(path).stem), description=data.get("description", ""),
               calibration=calibration, fit=fit, **sections)
     if valve_gain is not None:
-        if valve_gain_at_null(rig) <= 0.0:  # K scales the area; it cannot scale a zero
-            raise RigError(path, f"valve.{GAIN_KEY}", f"the valve has no gain at its null with lap = {rig.valve.lap:g} and "
-                           f"flow_exponent = {rig.valve.flow_exponent:g}: give max_orifice_area_m2 or the sonic conductance")
         rig = with_valve_gain(rig, float(valve_gain))
     _check_rig(rig, path)
     return rig
@@ -225,7 +222,13 @@ def with_valve_gain(rig: Rig, gain_kg_per_s_per_v: float) -> Rig:
 
 
 def valve_gain_at_null(rig: Rig) -> float:
-    """K of eq. (15) (kg/s/V): d m_dot_p / d u at the null, chamber p at its centred-valve pressure."""
+    """K of eq. (15) (kg/s/V): d m_dot_p / d u at the null, chamber p at its centred-valve pressure,
+    of the linear edge with the rig's full opening (lap 0, flow exponent 1).
+
+    A datasheet's K is that nominal gain, and the lap and exponent only bend the flow about it:
+    the lapped edge's own slope at the null jumps from 0 (any overlap) to twice the linear
+    edge's (any underlap), so it would make K, and an area scaled from it, jump with a lap of 1e-6."""
+    rig = rig.with_(valve=dataclasses.replace(rig.valve, lap=0.0, flow_exponent=1.0))
     model = ActuatorModel(rig)
     pp, pn = model.equilibrium_pressures()
     return linearise(model, OperatingPoint(pp, pn, rig.cylinder.stroke_m / 2)).valve_gain_p
@@ -261,7 +264,7 @@ def rig_to_dict(rig: Rig) -> dict:
 def dump_rig(rig: Rig) -> str:
     header = (
         "# pneudiag rig description. SI units; the unit is the last part of each key.\n"
-        f"# Valve gain K of eq. (15) at the null: {valve_gain_at_null(rig):.4g} kg/s/V "
+        f"# Valve gain K of eq. (15) at the null (of the linear edge): {valve_gain_at_null(rig):.4g} kg/s/V "
         f"(set [valve] {GAIN_KEY} to scale max_orifice_area_m2 to a datasheet K).\n"
         f"# ISO 6358 sonic conductance of a fully open edge: {sonic_conductance(rig.valve.max_orifice_area_m2):.4g} "
         f"m^3/(s Pa) = {sonic_conductance(rig.valve.max_orifice_area_m2) * 1e8:.4g} l/(s bar), "

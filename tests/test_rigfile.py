@@ -137,7 +137,6 @@ def test_name_defaults_to_the_file_stem(tmp_path):
     ('[valve]\nlap = "3 %"\n', "valve.lap", "finite number"),
     ("[valve]\nflow_exponent = 0.9\n", "valve.flow_exponent", "between 1.0 (linear) and 3.0"),
     ("[valve]\nflow_exponent = 3.5\n", "valve.flow_exponent", "between 1.0 (linear) and 3.0"),
-    (f"[valve]\nlap = 0.03\n{GAIN_KEY} = 1e-4\n", f"valve.{GAIN_KEY}", "no gain at its null"),
 ])
 def test_errors_name_the_key_and_the_file(tmp_path, text, key, words):
     path = write(tmp_path, text)
@@ -255,9 +254,13 @@ def test_the_valve_edges_lap_and_exponent_round_trip_and_default_to_the_linear_e
     text = path.read_text(encoding="utf-8")
     assert "lap = -0.025" in text and "flow_exponent = 1.35" in text
     assert load_rig(path) == rig
-    # An underlapped valve has a gain at its null, so a datasheet K can set its area.
-    gained = load_rig(write(tmp_path, f"[valve]\nlap = -0.02\nflow_exponent = 1.2\n{GAIN_KEY} = 2e-4\n", "k.toml"))
-    assert valve_gain_at_null(gained) == pytest.approx(2e-4, rel=1e-9)
+    # A datasheet K sets the full opening of the linear edge, whatever the lap: the same area
+    # for a 2 % underlap as for a 1e-6 overlap, whose own slope at the null is zero.
+    areas = [load_rig(write(tmp_path, f"[valve]\nlap = {lap}\nflow_exponent = 1.2\n{GAIN_KEY} = 2e-4\n", "k.toml"))
+             .valve.max_orifice_area_m2 for lap in (-0.02, 1e-6, 0.0)]
+    assert areas[0] == areas[1] == areas[2]
+    assert valve_gain_at_null(load_rig(write(tmp_path, f"[valve]\nlap = 0.03\n{GAIN_KEY} = 2e-4\n", "k.toml"))) == \
+        pytest.approx(2e-4, rel=1e-9)
 
 
 def test_a_bad_lap_is_one_line_naming_the_file_and_key(tmp_path):
