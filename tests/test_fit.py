@@ -380,3 +380,11 @@ def test_coulomb_growth_with_pressure_is_fitted_only_on_request_and_weakly(real_
     default = real_result.parameter("load.coulomb_pressure_slope_N_per_Pa")
     assert not default.identified and "collinear with Coulomb friction" in default.reason
     assert rig_value(real_result.rig, "load.coulomb_pressure_slope_N_per_Pa") == 0.0
+
+
+def test_a_linear_valve_is_not_given_a_lap_or_a_bend(result):
+    # TRUTH's valve has the linear edge (lap 0, k 1): the fit finds it, or refuses and keeps it.
+    for key, truth, tol in (("valve.lap", 0.0, 0.005), ("valve.flow_exponent", 1.0, 0.05)):
+        p = result.parameter(key)
+        assert abs(p.value - truth) <= tol, (key, p.value, p.reason)
+        assert rig_value(result.rig, key) == p.value

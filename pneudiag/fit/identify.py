@@ -26,15 +26,21 @@ Chamber mass balances, eq. (10)-(11), solved for the pressure rate (the measured
     dP_n/dt = g R T m_dot_n / V_n + g P_n A_n x_dot / V_n,   V_n = V_n0 + A_n (L - x)
   with m_dot from eq. (1) on the valve's four metering edges (model.valve.edge_areas):
     m_dot_p = A_max [s+ q(P_s->P_p) - s- q(P_p->P_atm)] + A_leak [q(P_s->P_p) - q(P_p->P_atm)]
-  (q: eq. 1 per unit area, s+/- the positive and negative parts of the spool opening s;
-  mirrored for chamber n), g the polytropic index n (in place of gamma) and q at the valve's
-  ISO 6358 critical ratio b. Linear in (A_max, A_leak), nonlinear in (V_p0, V_n0), in the null
-  (through s) and in b (through q); the whole predicted rate is proportional to n, which is
-  separate from the areas through the motion term n P A x_dot / V. The velocity's noise in that
-  term biases n low as it biases the dead volumes high: both are corrected (noise_bias). Start: variable projection over the null, a grid search with
-  (A_max, A_leak) by linear least squares at each point; then nonlinear least squares
-  (``scipy.optimize.least_squares``, analytic Jacobian, the null by central difference)
-  over all five. Points that matter, each measured on simulated logs:
+  (q: eq. 1 per unit area, s+/- the edges' openings e(+-s)^k with e(s) = max((s - lap)/(1 - lap), 0),
+  model.valve.edge_opening -- for lap 0, k 1 the positive and negative parts of the spool
+  opening s; mirrored for chamber n), g the polytropic index n (in place of gamma) and q at the
+  valve's ISO 6358 critical ratio b. Linear in (A_max, A_leak), nonlinear in (V_p0, V_n0), in the
+  null, the lap and the flow exponent k (through s+/-) and in b (through q); the whole predicted
+  rate is proportional to n, which is separate from the areas through the motion term
+  n P A x_dot / V. The velocity's noise in that term biases n low as it biases the dead volumes
+  high: both are corrected (noise_bias). Start, staged: variable projection over the null, a grid
+  search with (A_max, A_leak) by linear least squares at each point (the linear edge); then over a
+  (lap, k) grid at that null, and the null's fine grid again at the best (lap, k): the null moves
+  both edges' opening points the same way, the lap moves them apart, so they separate, but a
+  joint descent from (0, 1) can stall in the valley lap and A_leak make near the null (an
+  underlap passes flow at the null as the clearance leak does). Then nonlinear least squares
+  (``scipy.optimize.least_squares``, analytic Jacobian, the null, lap and k by central
+  difference) over all of them. Points that matter, each measured on simulated logs:
   - The flow term is a nonlinear function of pressure, position and spool opening; it is
     evaluated at the sampled values and then smoothed, like the SG derivative it is
     compared with. Evaluating it at smoothed values filters twice (-3 % on the dead
@@ -56,8 +62,9 @@ the noise, not model error: on simulated logs the errors are mostly within 2 sta
 errors; the underlap leak is the weakest parameter. A parameter is refused
 (``identified=False``, the start value kept, the reason said) when the logs do not excite
 it: too few samples of the kind it needs (motion for friction and mass, the valve off its
-null for the gain), a relative standard error above 30 %, a null standard error above
-0.05 V, or a fit that ran into a bound. Refused parameters are then held at their start
+null for the gain, lap and exponent), a relative standard error above 30 %, a null standard
+error above 0.05 V, a lap's above 0.01 (of the half-stroke), an exponent's above 0.1, or a fit
+that ran into a bound. Refused parameters are then held at their start
 values and the rest fitted again, so the written rig is one consistent fit.
 
 Sensor noise: the robust spread of each signal's high-frequency residual (fit.signals).
@@ -84,7 +91,7 @@ from ..logdata import ActuatorLog
 from ..model.actuator import ActuatorModel
 from ..model.params import GAMMA_AIR, R_AIR_J_PER_KG_K, Rig
 from ..model.valve import P_CRIT
-from ..model.valve import orifice_flow
+from ..model.valve import edge_opening_array, orifice_flow
 from .friction import fit_regression, r2, stribeck_column, worst_regions
 from .signals import END_STOP_MARGIN_M, Smoother, dilate, noise_std, odd_window, spool_opening
 
@@ -105,7 +112,8 @@ ON_REQUEST = {"load.coulomb_pressure_slope_N_per_Pa": (
 LINEAR_FORCE_COLUMNS = {0: 0, 1: 1, 2: 2, 3: 3, 4: 4, 7: 5}
 SIGNED_KEYS = ("load.load_force_N", "load.load_force_slope_N_per_m")  # may be negative or zero
 MASS_KEYS = ("cylinder.dead_volume_p_m3", "cylinder.dead_volume_n_m3", "valve.max_orifice_area_m2",
-             "valve.null_leak_area_m2", "valve.null_V", "valve.critical_pressure_ratio", "cylinder.polytropic_index")
+             "valve.null_leak_area_m2", "valve.null_V", "valve.critical_pressure_ratio", "cylinder.polytropic_index",
+             "valve.lap", "valve.flow_exponent")
 NOISE_KEYS = ("sensors.position_noise_m", "sensors.pressure_noise_Pa", "sensors.acceleration_noise_m_per_s2")
 SUPPLY_KEY = "supply.supply_pressure_Pa"
 NOT_REQUESTED = "not requested"
@@ -118,7 +126,7 @@ UNITS = {
     "load.moving_mass_kg": "kg", "load.viscous_friction_N_s_per_m": "N s/m", "load.coulomb_friction_N": "N",
     "load.load_force_N": "N", "load.load_force_slope_N_per_m": "N/m", "load.stribeck_friction_N": "N",
     "load.stribeck_velocity_m_per_s": "m/s", "valve.critical_pressure_ratio": "1", "cylinder.polytropic_index": "1",
-    "load.coulomb_pressure_slope_N_per_Pa": "N/Pa",
+    "load.coulomb_pressure_slope_N_per_Pa": "N/Pa", "valve.lap": "1", "valve.flow_exponent": "1",
     CONDUCTANCE_KEY: "m^3/(s Pa)",
     "cylinder.dead_volume_p_m3": "m^3", "cylinder.dead_volume_n_m3": "m^3",
     "sensors.position_noise_m": "m", "sensors.pressure_noise_Pa": "Pa", "sensors.acceleration_noise_m_per_s2": "m/s^2",
@@ -148,10 +156,21 @@ MAX_B_STDERR = 0.05  # the valve's critical ratio b (absolute)
 MAX_POLY_STDERR = 0.05  # the polytropic index (absolute)
 POLY_RANGE = (1.0, GAMMA_AIR)  # isothermal .. adiabatic (the rig file's limits)
 POLY_FIT_RANGE = (0.8, 1.7)  # the fit's bounds: wider, so that a limit is not a bound
+MAX_LAP_STDERR = 0.01  # the edges' lap (absolute, a fraction of the half-stroke: 1 %)
+MAX_EXPONENT_STDERR = 0.1  # the edges' flow exponent (absolute)
+LAP_FIT_RANGE = (-0.3, 0.3)  # inside the rig file's (-0.5, 0.5)
+EXPONENT_RANGE = (1.0, 3.0)  # the rig file's limits
+EXPONENT_FIT_RANGE = (0.8, 3.2)  # the fit's bounds: wider, so that k = 1 (a linear valve) is not a bound
+# The (lap, k) grid of the start (variable projection, _MassBalance.edge_start): a few % of lap
+# either way, k from linear to the steep end of real spools; then a finer lap grid at the best k.
+LAP_GRID = tuple(np.round(np.arange(-0.08, 0.1001, 0.02), 4))
+EXPONENT_GRID = (1.0, 1.2, 1.4, 1.7, 2.0)
+LAP_FINE_STEP = 0.005
 POOR_R2 = 0.5
 WORST_REGION_NOTE = 1.35  # a region whose rms residual is 1.35 x the equation's overall gets a note
 # (a good fit's worst quantile bin: 1.05-1.2 x on simulated logs; b and n held wrong: 1.42 x)  # an equation that explains less than this gets a note
 HAC_BLOCK_WINDOWS = 8  # batch-means blocks of 8 filter windows
+EDGE_STEPS = {7: 2e-3, 8: 1e-2}  # central-difference steps of the lap and the flow exponent
 
 
 class ExcitationError(PneudiagError):
@@ -568,7 +587,7 @@ def _force_hint(key: str, X: np.ndarray, v: np.ndarray, theta: np.ndarray) -> st
 
 class _MassBalance:
     """Predicted pressure rates of every chamber of every log for parameters
-    theta = (V_p0, V_n0, A_max, A_leak, null), and the Jacobian."""
+    theta = (V_p0, V_n0, A_max, A_leak, null, b, n, lap, k) (MASS_KEYS' order), and the Jacobian."""
 
     def __init__(self, logs: list[_Log], model: ActuatorModel):
         self.logs = [lg for lg in logs if lg.mass is not None and "valve" in lg.excited]
@@ -595,16 +614,18 @@ class _MassBalance:
     def half_range(self, null):
         return min(self.cmax - null, null - self.cmin)
 
-    def _opening(self, m: _Mass, null: float) -> tuple[np.ndarray, np.ndarray]:
-        """Positive and negative parts of the spool opening at ``null`` (cached: the search
-        and the Jacobian ask for the same few nulls over and over)."""
+    def _opening(self, m: _Mass, null: float, lap: float = 0.0, k: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """The two edge directions' openings e(+s)^k and e(-s)^k (model.valve.edge_opening; for
+        lap = 0, k = 1 the positive and negative parts of s) at ``null`` (cached: the search and
+        the Jacobian ask for the same few nulls, laps and exponents over and over)."""
         cache = self._cache.setdefault(id(m), {})
-        if null not in cache:
-            if len(cache) > 8:
+        key = (null, lap, k)
+        if key not in cache:
+            if len(cache) > 24:
                 cache.clear()
             s = spool_opening(m.command, null, self.half_range(null), self.model.tau, m.dt)
-            cache[null] = (np.maximum(s, 0.0), np.maximum(-s, 0.0))
-        return cache[null]
+            cache[key] = (edge_opening_array(s, lap, k), edge_opening_array(-s, lap, k))
+        return cache[key]
 
     def _pieces(self, m: _Mass, ch: _Chamber, theta, null):
         """One chamber's per-sample flow term (to be smoothed) and its parts, and its motion term.
@@ -616,7 +637,7 @@ class _MassBalance:
         it is evaluated from smoothed signals and not smoothed again.
         """
         mdl = self.model
-        s_pos, s_neg = self._opening(m, null)
+        s_pos, s_neg = self._opening(m, null, float(theta[7]), float(theta[8]))  # e(+-s)^k
         q_in, q_out = self._flows(ch, theta[5])
         poly = theta[6]  # polytropic n in place of gamma
         if ch.name == "p":  # edges supply->p opens with s > 0, p->exhaust with s < 0
@@ -662,6 +683,11 @@ class _MassBalance:
                     col = sm.at((up - dn) / (2 * hb), rows)
                 elif i == 6:  # n: the whole predicted rate is proportional to it
                     col = (sm.at(flow, rows) + motion[rows]) / theta[6]
+                elif i in (7, 8):  # lap, k: central difference of the flow term, as for the null
+                    hi_ = EDGE_STEPS[i]
+                    up = self._pieces(m, ch, _with(theta, i, theta[i] + hi_), theta[4])[0]
+                    dn = self._pieces(m, ch, _with(theta, i, theta[i] - hi_), theta[4])[0]
+                    col = sm.at((up - dn) / (2 * hi_), rows)
                 else:
                     up = self._pieces(m, ch, theta, theta[4] + h)[0]
                     dn = self._pieces(m, ch, theta, theta[4] - h)[0]
@@ -726,40 +752,67 @@ class _MassBalance:
         w = self.logs[0].mass.smoother.window
         return _block_ids([len(idx) for _, _, idx in self.segments], max(1, HAC_BLOCK_WINDOWS * w // MASS_DECIMATE))
 
-    def null_start(self, theta, free_area) -> tuple[float, bool]:
+    def projected_sse(self, theta, free_area) -> float:
+        """Residual sum of squares at ``theta`` with the areas in ``free_area`` (indices 2, 3)
+        solved by linear least squares (non-negative), the rest held: the variable projection
+        of the start searches."""
+        cols, fixed = [], []
+        for lg, ch, rows in self.segments:
+            m, sm = lg.mass, lg.mass.smoother
+            _, phi, psi, vol_raw, motion, _ = self._pieces(m, ch, theta, theta[4])
+            held = sum(theta[i] * r for i, r in ((2, phi), (3, psi)) if i not in free_area)
+            grt = theta[6] * self.rt
+            fixed.append(sm.at(grt * held / vol_raw, rows) + motion[rows])
+            cols.append([sm.at(grt * (phi if i == 2 else psi) / vol_raw, rows) for i in free_area])
+        rhs = self.y - np.concatenate(fixed)
+        if not free_area:
+            return float(rhs @ rhs)
+        J = np.column_stack([np.concatenate([c[j] for c in cols]) for j in range(len(free_area))])
+        scale = np.maximum(np.abs(J).max(axis=0), 1e-300)
+        coef = np.maximum(np.linalg.lstsq(J / scale, rhs, rcond=None)[0] / scale, 0.0)
+        e = rhs - J @ coef
+        return float(e @ e)
+
+    def null_start(self, theta, free_area, coarse_grid: bool = True) -> tuple[float, bool]:
         """Variable projection for the start: for each null on a grid, (A_max, A_leak) by
-        linear least squares with the volumes held, and the null of the smallest residual;
-        a coarse grid over +-NULL_SEARCH_V, then a fine one around its best point.
+        linear least squares with the volumes (and the edges' lap and exponent) held, and the
+        null of the smallest residual; a coarse grid over +-NULL_SEARCH_V, then a fine one
+        around its best point (the fine one alone around theta's null without ``coarse_grid``).
         Returns the null and whether it lies on the edge of the searched range."""
         lo = max(self.cmin + 0.05 * (self.cmax - self.cmin), theta[4] - NULL_SEARCH_V)
         hi = min(self.cmax - 0.05 * (self.cmax - self.cmin), theta[4] + NULL_SEARCH_V)
 
         def sse(null):
-            th = theta.copy()
-            th[4] = null
-            cols, fixed = [], []
-            for lg, ch, rows in self.segments:
-                m, sm = lg.mass, lg.mass.smoother
-                _, phi, psi, vol_raw, motion, _ = self._pieces(m, ch, th, null)
-                held = sum(th[i] * r for i, r in ((2, phi), (3, psi)) if i not in free_area)
-                grt = th[6] * self.rt
-                fixed.append(sm.at(grt * held / vol_raw, rows) + motion[rows])
-                cols.append([sm.at(grt * (phi if i == 2 else psi) / vol_raw, rows) for i in free_area])
-            rhs = self.y - np.concatenate(fixed)
-            if not free_area:
-                return float(rhs @ rhs)
-            J = np.column_stack([np.concatenate([c[j] for c in cols]) for j in range(len(free_area))])
-            scale = np.maximum(np.abs(J).max(axis=0), 1e-300)
-            coef = np.maximum(np.linalg.lstsq(J / scale, rhs, rcond=None)[0] / scale, 0.0)
-            e = rhs - J @ coef
-            return float(e @ e)
+            return self.projected_sse(_with(theta, 4, null), free_area)
 
-        coarse = np.arange(lo, hi + 1e-9, 5 * NULL_GRID_V)
-        best = float(coarse[int(np.argmin([sse(u) for u in coarse]))])
+        best = float(theta[4])
+        if coarse_grid:
+            coarse = np.arange(lo, hi + 1e-9, 5 * NULL_GRID_V)
+            best = float(coarse[int(np.argmin([sse(u) for u in coarse]))])
         fine = np.arange(max(lo, best - 5 * NULL_GRID_V), min(hi, best + 5 * NULL_GRID_V) + 1e-9, NULL_GRID_V)
         best = float(fine[int(np.argmin([sse(u) for u in fine]))])
         self._cache.clear()
         return best, (best - lo < NULL_GRID_V / 2 or hi - best < NULL_GRID_V / 2)
+
+    def edge_start(self, theta, free_area, free_edge) -> tuple[float, float]:
+        """Variable projection over the edges' lap and flow exponent (``free_edge``: indices 7,
+        8) at theta's null: a grid (LAP_GRID x EXPONENT_GRID), (A_max, A_leak) solved at each
+        point; then a finer lap grid at the best exponent. A lap moves the two edges' opening
+        points apart (the null moves them together) and the exponent bends the flow over the
+        opening (the area scales it), so the grid starts the joint fit off the valleys those
+        pairs make. Returns (lap, k)."""
+        laps = LAP_GRID if 7 in free_edge else (float(theta[7]),)
+        ks = EXPONENT_GRID if 8 in free_edge else (float(theta[8]),)
+        grid = [(lap, k) for k in ks for lap in laps]
+        sse = [self.projected_sse(_with(_with(theta, 7, lap), 8, k), free_area) for lap, k in grid]
+        lap, k = grid[int(np.argmin(sse))]
+        if 7 in free_edge:
+            fine = np.round(np.arange(lap - 3 * LAP_FINE_STEP, lap + 3.01 * LAP_FINE_STEP, LAP_FINE_STEP), 5)
+            fine = [float(v) for v in fine if LAP_FIT_RANGE[0] < v < LAP_FIT_RANGE[1]]
+            sse_f = [self.projected_sse(_with(_with(theta, 7, v), 8, k), free_area) for v in fine]
+            lap = fine[int(np.argmin(sse_f))]
+        self._cache.clear()
+        return float(lap), float(k)
 
 
 def _with(theta: np.ndarray, i: int, value: float) -> np.ndarray:
@@ -787,10 +840,12 @@ def _fit_mass(logs: list[_Log], start: Rig, model: ActuatorModel, free: list[str
     theta = theta_start.copy()
     # b on ISO 6358's range; n a little beyond isothermal..adiabatic, so that an estimate at a
     # physical limit is seen with its spread instead of stopping on a bound (clipped below).
-    lower = np.array([0.0, 0.0, 1e-12, 0.0, model.command_min_v, 0.02, POLY_FIT_RANGE[0]])
-    upper = np.array([1e-2, 1e-2, 1e-3, 1e-4, model.command_max_v, 0.98, POLY_FIT_RANGE[1]])
+    lower = np.array([0.0, 0.0, 1e-12, 0.0, model.command_min_v, 0.02, POLY_FIT_RANGE[0], LAP_FIT_RANGE[0],
+                      EXPONENT_FIT_RANGE[0]])
+    upper = np.array([1e-2, 1e-2, 1e-3, 1e-4, model.command_max_v, 0.98, POLY_FIT_RANGE[1], LAP_FIT_RANGE[1],
+                      EXPONENT_FIT_RANGE[1]])
     scale = np.array([max(theta_start[0], 1e-6), max(theta_start[1], 1e-6), max(theta_start[2], 1e-7),
-                      max(theta_start[3], 1e-9), 0.1, 0.05, 0.05])
+                      max(theta_start[3], 1e-9), 0.1, 0.05, 0.05, 0.01, 0.1])
     b_start = theta_start[5]
     if MASS_KEYS[5] in free and abs(theta_start[5] - P_CRIT) < 1e-3:
         # Eq. (2)'s isentropic nozzle is the model at exactly b = 0.528; a fitted b is ISO 6358's
@@ -807,8 +862,14 @@ def _fit_mass(logs: list[_Log], start: Rig, model: ActuatorModel, free: list[str
             cov = np.zeros((0, 0))
             break
         edge = False
+        free_area = [i for i in (2, 3) if i in idx]
         if 4 in idx:
-            theta[4], edge = mb.null_start(theta, [i for i in (2, 3) if i in idx])
+            theta[4], edge = mb.null_start(theta, free_area)
+        free_edge = [i for i in (7, 8) if i in idx]
+        if free_edge:  # staged: the null at the linear edge, then lap and k, then the null again
+            theta[7], theta[8] = mb.edge_start(theta, free_area, free_edge)
+            if 4 in idx:
+                theta[4], edge = mb.null_start(theta, free_area, coarse_grid=False)
         lo = np.array([lower[i] for i in idx])
         hi = np.array([upper[i] for i in idx])
         if 4 in idx:
@@ -847,7 +908,7 @@ def _fit_mass(logs: list[_Log], start: Rig, model: ActuatorModel, free: list[str
             key, value = MASS_KEYS[i], theta[i]
             se = math.sqrt(max(cov[j, j], 0.0))
             at_bound = value <= lo[j] + 1e-3 * scale[i] or value >= hi[j] - 1e-3 * scale[i]
-            if i == 2 and share < VALVE_ACTIVE_SHARE:
+            if i in (2, 7, 8) and share < VALVE_ACTIVE_SHARE:
                 newly[key] = (f"the valve never leaves its null: {share:.1%} of the usable samples open it "
                               f"beyond {VALVE_ACTIVE_OPENING:.0%}")
             elif i == 4:
@@ -865,6 +926,15 @@ def _fit_mass(logs: list[_Log], start: Rig, model: ActuatorModel, free: list[str
             elif i == 6 and not POLY_RANGE[0] - 2 * se <= value <= POLY_RANGE[1] + 2 * se:
                 newly[key] = (f"came out {value:.3f} ± {se:.3f}, outside {POLY_RANGE[0]}..{POLY_RANGE[1]} (isothermal.."
                               "adiabatic): the mass balance lacks something (heat transfer, a held volume or the supply)")
+            elif i == 7 and se > MAX_LAP_STDERR:
+                newly[key] = f"standard error {se:.3f} > {MAX_LAP_STDERR} of the half-stroke" + _mass_hint(i)
+            elif i == 8 and se > MAX_EXPONENT_STDERR:
+                newly[key] = f"standard error {se:.3f} > {MAX_EXPONENT_STDERR}" + _mass_hint(i)
+            elif i == 8 and not EXPONENT_RANGE[0] - 2 * se <= value <= EXPONENT_RANGE[1] + 2 * se:
+                newly[key] = (f"came out {value:.3f} ± {se:.3f}, outside {EXPONENT_RANGE[0]}..{EXPONENT_RANGE[1]}: the "
+                              "valve's flow over its opening does not follow the edge law")
+            elif i in (7, 8):
+                pass  # absolute limits only: a lap or exponent near zero has no useful relative error
             elif se > MAX_REL_STDERR * abs(value):
                 newly[key] = f"relative standard error {se / abs(value):.0%} > {MAX_REL_STDERR:.0%}" + _mass_hint(i)
         if not newly:
@@ -878,6 +948,11 @@ def _fit_mass(logs: list[_Log], start: Rig, model: ActuatorModel, free: list[str
         if i == 6 and not POLY_RANGE[0] <= value <= POLY_RANGE[1]:  # within 2 standard errors of a limit
             how += f"; fitted {value:.3f}, within its spread of the physical limit, set to it"
             value = min(max(value, POLY_RANGE[0]), POLY_RANGE[1])
+        if i == 8 and not EXPONENT_RANGE[0] <= value <= EXPONENT_RANGE[1]:  # within 2 standard errors of a limit
+            how += f"; fitted {value:.3f}, within its spread of the limit, set to it"
+            value = min(max(value, EXPONENT_RANGE[0]), EXPONENT_RANGE[1])
+        if i in (7, 8):
+            how += "; edge area A_max max((+-s - lap) / (1 - lap), 0)^k + A_leak"
         if i == 5:
             how += "; ISO 6358 subsonic ellipse with this b"
         out[MASS_KEYS[i]] = (value, math.sqrt(max(cov[j, j], 0.0)), how)
@@ -910,6 +985,9 @@ def _mass_hint(i: int) -> str:
         1: " (the pressure transients of chamber n are too small for its dead volume to show)",
         2: " (the valve is not opened enough)",
         3: " (too little time near the valve's null, e.g. dwells at rest, for the underlap leak to show)",
+        7: (" (the lap shows where each edge starts to pass flow: it needs slow passes of the command through "
+            "the null, small openings both ways)"),
+        8: " (the flow exponent shows in how the flow grows over the opening: it needs partial openings, not only full ones)",
     }.get(i, "")
 
 
