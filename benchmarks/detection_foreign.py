@@ -61,8 +61,10 @@ def thresholds_summary(calibration: dict) -> dict:
         return {"n": 0}
     vals = np.array(list(hs.values()))
     top = max(hs, key=hs.get)
+    tuning = calibration.get("tuning", {})
     return {"n": len(hs), "median": float(np.median(vals)), "max": float(vals.max()), "max_at": top,
-            "min": float(vals.min()), "healthy_hours": calibration.get("healthy_hours")}
+            "min": float(vals.min()), "healthy_hours": calibration.get("healthy_hours"),
+            "flow_error": tuning.get("flow_error"), "force_error": tuning.get("force_error")}
 
 
 def fit_foreign(rig, train_minutes: float) -> tuple[Rig | None, dict]:
@@ -81,7 +83,8 @@ def fit_foreign(rig, train_minutes: float) -> tuple[Rig | None, dict]:
         "load.moving_mass_kg": rig.moving_mass_kg, "load.viscous_friction_N_s_per_m": rig.viscous_N_s_per_m,
         "load.coulomb_friction_N": rig.coulomb_N, "cylinder.dead_volume_p_m3": rig.dead_volume_p_m3 + tube_v,
         "cylinder.dead_volume_n_m3": rig.dead_volume_n_m3 + tube_v, "valve.max_orifice_area_m2": rig.valve_max_area_m2,
-        "valve.null_V": rig.null_true_V, "supply.supply_pressure_Pa": rig.regulator_Pa}
+        "valve.null_V": rig.null_true_V, "valve.lap": rig.valve_lap, "valve.flow_exponent": rig.valve_exponent,
+        "supply.supply_pressure_Pa": rig.regulator_Pa}
     fitted = start
     try:
         fit = identify(logs, start, skip_unusable=True)
@@ -173,7 +176,7 @@ def markdown(ix: dict, fits: dict, args, elapsed: float) -> str:
                      f"{tr['incline_deg']:.0f} | {npl['supply_gauge_Pa'] / 1e5:g} | {npl['command_min_V']:g}..{npl['command_max_V']:g} "
                      f"(null {npl['null_V']:g}) | {fit.replace('|', '/')} | {ths} | {ha_s} |")
     lines += ["", "Fitted against the plant's values where the built-in model has an equivalent (true → fitted; "
-              "the plant's load force, Stribeck and static friction, lap, tube lag and polytropic exponent have none):", ""]
+              "the plant's load force, Stribeck and static friction, tube lag and polytropic exponent have none):", ""]
     for name, info in fits.items():
         true, par = info.get("true_in_model_terms", {}), info.get("parameters", {})
         items = ", ".join(f"{k.split('.')[1]} {true[k]:.3g}→{par[k]['fitted']:.3g}{'' if par[k]['identified'] else ' (kept)'}"
