@@ -205,13 +205,19 @@ def real_result():
 
 @pytest.mark.parametrize("key", sorted(REAL_TOLERANCE))
 def test_fit_recovers_a_real_rigs_load_valve_and_air(real_result, key):
-    p = real_result.parameter(key)
+    assert_recovered(real_result, REAL, key, REAL_TOLERANCE[key], key in _ABSOLUTE)
+
+
+def assert_recovered(result, truth_rig, key: str, tolerance: float, absolute: bool) -> None:
+    """``key`` identified within ``tolerance`` (absolute, else relative) of ``truth_rig``'s, with a
+    standard error, and carried by the fitted rig."""
+    p = result.parameter(key)
     assert p.identified, f"{key} refused: {p.reason}"
-    truth = rig_value(REAL, key)
-    err = p.value - truth if key in _ABSOLUTE else (p.value - truth) / truth
-    assert abs(err) <= REAL_TOLERANCE[key], f"{key}: fitted {p.value:.4g}, truth {truth:.4g}"
+    truth = rig_value(truth_rig, key)
+    err = p.value - truth if absolute else (p.value - truth) / truth
+    assert abs(err) <= tolerance, f"{key}: fitted {p.value:.4g} ± {p.stderr}, truth {truth:.4g}"
     assert p.stderr is not None and p.stderr > 0
-    assert rig_value(real_result.rig, key) == p.value
+    assert rig_value(result.rig, key) == p.value
 
 
 def test_a_rig_without_load_or_stribeck_keeps_them_at_zero_and_says_why(result):

@@ -20,9 +20,11 @@ import dataclasses
 
 import pytest
 
-from pneudiag.fit import identify, rig_value
+from pneudiag.fit import identify
 from pneudiag.model.params import Rig
 from pneudiag.sim.simulate import SimConfig, simulate
+
+from test_fit import assert_recovered
 
 BASE = Rig()
 LAPPED = BASE.with_(
@@ -56,14 +58,8 @@ def underlapped_result():
 @pytest.mark.parametrize("which", ["lapped", "underlapped"])
 @pytest.mark.parametrize("key", sorted(TOLERANCE))
 def test_fit_recovers_the_lap_and_the_flow_exponent(request, which, key):
-    result, truth_rig = request.getfixturevalue(f"{which}_result"), {"lapped": LAPPED, "underlapped": UNDERLAPPED}[which]
-    p = result.parameter(key)
-    assert p.identified, f"{key} refused: {p.reason}"
-    truth = rig_value(truth_rig, key)
-    err = p.value - truth if key in ABSOLUTE else (p.value - truth) / truth
-    assert abs(err) <= TOLERANCE[key], f"{key}: fitted {p.value:.4g} ± {p.stderr:.2g}, truth {truth:.4g}"
-    assert p.stderr is not None and p.stderr > 0
-    assert rig_value(result.rig, key) == p.value
+    truth_rig = {"lapped": LAPPED, "underlapped": UNDERLAPPED}[which]
+    assert_recovered(request.getfixturevalue(f"{which}_result"), truth_rig, key, TOLERANCE[key], key in ABSOLUTE)
 
 
 def test_the_edge_law_explains_the_chambers_better_than_the_linear_edge(lapped_result):

@@ -58,6 +58,16 @@ def numeric_linearisation(model: ActuatorModel, point: OperatingPoint, faults: P
     return A, B, model.derivatives(y, s, faults)[:4]
 
 
+def check_jacobian(model: ActuatorModel, point: OperatingPoint, faults: PlantFaults = PlantFaults()):
+    """linearise at ``point`` against central differences of the nonlinear model; the linear model."""
+    lin = linearise(model, point, faults=faults)
+    A, B, f0 = numeric_linearisation(model, point, faults)
+    assert_close(lin.A, A)
+    assert_close(lin.B.T, B.T)
+    assert_close(lin.f0.reshape(1, -1), f0.reshape(1, -1), rtol=1e-12)
+    return lin
+
+
 def assert_close(analytic, numeric, rtol=1e-5):
     """Element-wise relative agreement; exact zeros of the numeric Jacobian must be (near) zeros."""
     analytic, numeric = np.atleast_2d(analytic), np.atleast_2d(numeric)
@@ -68,12 +78,7 @@ def assert_close(analytic, numeric, rtol=1e-5):
 @pytest.mark.parametrize("rig_name", RIGS)
 @pytest.mark.parametrize("point", POINTS, ids=lambda p: f"v{p.velocity_m_per_s:g}_u{p.command_V}")
 def test_analytic_jacobian_matches_finite_differences(rig_name, point):
-    model = ActuatorModel(RIGS[rig_name])
-    lin = linearise(model, point)
-    A, B, f0 = numeric_linearisation(model, point)
-    assert_close(lin.A, A)
-    assert_close(lin.B.T, B.T)
-    assert_close(lin.f0.reshape(1, -1), f0.reshape(1, -1), rtol=1e-12)
+    lin = check_jacobian(ActuatorModel(RIGS[rig_name]), point)
     assert lin.B[0, 0] != 0.0 and lin.A[0, 3] != 0.0  # the checks above compared real numbers
 
 
@@ -369,12 +374,7 @@ LAPPED = {"overlap": Rig().with_(valve=Valve(lap=0.03, flow_exponent=1.4)),
 @pytest.mark.parametrize("point", POINTS[1:], ids=lambda p: f"v{p.velocity_m_per_s:g}_u{p.command_V}")
 def test_jacobian_of_a_lapped_valve_matches_finite_differences(rig_name, point):
     # B carries the edges' slope k e^(k-1) / (1 - lap) (model.valve.edge_opening).
-    model = ActuatorModel(LAPPED[rig_name])
-    lin = linearise(model, point)
-    A, B, f0 = numeric_linearisation(model, point)
-    assert_close(lin.A, A)
-    assert_close(lin.B.T, B.T)
-    assert_close(lin.f0.reshape(1, -1), f0.reshape(1, -1), rtol=1e-12)
+    check_jacobian(ActuatorModel(LAPPED[rig_name]), point)
 
 
 def test_an_overlapped_valve_has_no_gain_at_its_null_and_an_underlapped_one_has():

@@ -171,6 +171,14 @@ WORST_REGION_NOTE = 1.35  # a region whose rms residual is 1.35 x the equation's
 # (a good fit's worst quantile bin: 1.05-1.2 x on simulated logs; b and n held wrong: 1.42 x)  # an equation that explains less than this gets a note
 HAC_BLOCK_WINDOWS = 8  # batch-means blocks of 8 filter windows
 EDGE_STEPS = {7: 2e-3, 8: 1e-2}  # central-difference steps of the lap and the flow exponent
+# Mass-balance parameters (MASS_KEYS index) refused on an absolute standard error: (limit, its unit's words).
+_ABS_STDERR = {5: (MAX_B_STDERR, ""), 6: (MAX_POLY_STDERR, ""), 7: (MAX_LAP_STDERR, " of the half-stroke"),
+               8: (MAX_EXPONENT_STDERR, "")}
+# ... and with physical limits: an estimate more than 2 standard errors outside is refused with why,
+# one within them is set to the limit.
+_LIMITS = {6: (POLY_RANGE, " (isothermal..adiabatic): the mass balance lacks something (heat transfer, a held "
+                           "volume or the supply)"),
+           8: (EXPONENT_RANGE, ": the valve's flow over its opening does not follow the edge law")}
 
 
 class ExcitationError(PneudiagError):
@@ -919,20 +927,11 @@ def _fit_mass(logs: list[_Log], start: Rig, model: ActuatorModel, free: list[str
             elif at_bound:
                 newly[key] = (f"the fit ran into its bound ({_bound_text(value, lo[j], hi[j])}): "
                               "the logs do not pin it down" + _mass_hint(i))
-            elif i == 5 and se > MAX_B_STDERR:
-                newly[key] = f"standard error {se:.3f} > {MAX_B_STDERR}" + _mass_hint(i)
-            elif i == 6 and se > MAX_POLY_STDERR:
-                newly[key] = f"standard error {se:.3f} > {MAX_POLY_STDERR}" + _mass_hint(i)
-            elif i == 6 and not POLY_RANGE[0] - 2 * se <= value <= POLY_RANGE[1] + 2 * se:
-                newly[key] = (f"came out {value:.3f} ± {se:.3f}, outside {POLY_RANGE[0]}..{POLY_RANGE[1]} (isothermal.."
-                              "adiabatic): the mass balance lacks something (heat transfer, a held volume or the supply)")
-            elif i == 7 and se > MAX_LAP_STDERR:
-                newly[key] = f"standard error {se:.3f} > {MAX_LAP_STDERR} of the half-stroke" + _mass_hint(i)
-            elif i == 8 and se > MAX_EXPONENT_STDERR:
-                newly[key] = f"standard error {se:.3f} > {MAX_EXPONENT_STDERR}" + _mass_hint(i)
-            elif i == 8 and not EXPONENT_RANGE[0] - 2 * se <= value <= EXPONENT_RANGE[1] + 2 * se:
-                newly[key] = (f"came out {value:.3f} ± {se:.3f}, outside {EXPONENT_RANGE[0]}..{EXPONENT_RANGE[1]}: the "
-                              "valve's flow over its opening does not follow the edge law")
+            elif i in _ABS_STDERR and se > _ABS_STDERR[i][0]:
+                newly[key] = f"standard error {se:.3f} > {_ABS_STDERR[i][0]}{_ABS_STDERR[i][1]}" + _mass_hint(i)
+            elif i in _LIMITS and not _LIMITS[i][0][0] - 2 * se <= value <= _LIMITS[i][0][1] + 2 * se:
+                (a, b), why = _LIMITS[i]
+                newly[key] = f"came out {value:.3f} ± {se:.3f}, outside {a}..{b}{why}"
             elif i in (7, 8):
                 pass  # absolute limits only: a lap or exponent near zero has no useful relative error
             elif se > MAX_REL_STDERR * abs(value):
@@ -945,12 +944,9 @@ def _fit_mass(logs: list[_Log], start: Rig, model: ActuatorModel, free: list[str
         how = (f"chamber mass balances (eq. 10-11), {len(mb.y)} samples of {used} chamber(s) "
                f"from {len(mb.logs)} log(s)")
         value = theta[i]
-        if i == 6 and not POLY_RANGE[0] <= value <= POLY_RANGE[1]:  # within 2 standard errors of a limit
+        if i in _LIMITS and not _LIMITS[i][0][0] <= value <= _LIMITS[i][0][1]:  # within 2 standard errors of a limit
             how += f"; fitted {value:.3f}, within its spread of the physical limit, set to it"
-            value = min(max(value, POLY_RANGE[0]), POLY_RANGE[1])
-        if i == 8 and not EXPONENT_RANGE[0] <= value <= EXPONENT_RANGE[1]:  # within 2 standard errors of a limit
-            how += f"; fitted {value:.3f}, within its spread of the limit, set to it"
-            value = min(max(value, EXPONENT_RANGE[0]), EXPONENT_RANGE[1])
+            value = min(max(value, _LIMITS[i][0][0]), _LIMITS[i][0][1])
         if i in (7, 8):
             how += "; edge area A_max max((+-s - lap) / (1 - lap), 0)^k + A_leak"
         if i == 5:
