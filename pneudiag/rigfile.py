@@ -44,7 +44,12 @@ _ALT_UNITS: dict[str, tuple[str, float]] = {
     "N_per_mm": ("N_per_m", 1e3),
     "N_per_bar": ("N_per_Pa", 1e-5),
 }
-_UNITLESS = {"through_rod", "critical_pressure_ratio", "polytropic_index", "hold_polytropic_index"}
+_UNITLESS = {"through_rod", "critical_pressure_ratio", "polytropic_index", "hold_polytropic_index", "lap", "flow_exponent"}
+# The valve edges' characteristic (model.valve.edge_opening): the lap, a fraction of the half-stroke
+# (negative: underlap), and the flow exponent k of e^k. Beyond these limits a spool valve is not
+# proportional any more (a dead band of half the stroke) or the law is not the valve's.
+LAP_RANGE = (-0.5, 0.5)  # open interval
+FLOW_EXPONENT_RANGE = (1.0, 3.0)  # closed
 # Optional in [valve]: K of eq. (15) from a datasheet; sets max_orifice_area_m2 (see with_valve_gain).
 GAIN_KEY = "gain_kg_per_s_per_V"
 # Optional in [valve]: ISO 6358 sonic conductance C of one fully open metering edge; sets
@@ -75,6 +80,15 @@ def _check_value(section: str, name: str, value, path: str) -> None:
                     "acceleration_resolution_m_per_s2", "stribeck_friction_N",
                     "coulomb_pressure_slope_N_per_Pa"}
     if name in SIGNED:
+        return
+    if name == "lap":
+        if not LAP_RANGE[0] < value < LAP_RANGE[1]:
+            raise RigError(path, key, f"must lie strictly between {LAP_RANGE[0]} and {LAP_RANGE[1]} (a fraction of the "
+                                      f"half-stroke; negative for an underlap), not {value}")
+        return
+    if name == "flow_exponent":
+        if not FLOW_EXPONENT_RANGE[0] <= value <= FLOW_EXPONENT_RANGE[1]:
+            raise RigError(path, key, f"must lie between {FLOW_EXPONENT_RANGE[0]} (linear) and {FLOW_EXPONENT_RANGE[1]}, not {value}")
         return
     if name == "critical_pressure_ratio":
         if not 0.0 < value < 1.0:
@@ -208,7 +222,13 @@ def with_valve_gain(rig: Rig, gain_kg_per_s_per_v: float) -> Rig:
 
 
 def valve_gain_at_null(rig: Rig) -> float:
-    """K of eq. (15) (kg/s/V): d m_dot_p / d u at the null, chamber p at its centred-valve pressure."""
+    """K of eq. (15) (kg/s/V): d m_dot_p / d u at the null, chamber p at its centred-valve pressure,
+    of the linear edge with the rig's full opening (lap 0, flow exponent 1).
+
+    A datasheet's K is that nominal gain, and the lap and exponent only bend the flow about it:
+    the lapped edge's own slope at the null jumps from 0 (any overlap) to twice the linear
+    edge's (any underlap), so it would make K, and an area scaled from it, jump with a lap of 1e-6."""
+    rig = rig.with_(valve=dataclasses.replace(rig.valve, lap=0.0, flow_exponent=1.0))
     model = ActuatorModel(rig)
     pp, pn = model.equilibrium_pressures()
     return linearise(model, OperatingPoint(pp, pn, rig.cylinder.stroke_m / 2)).valve_gain_p
@@ -244,7 +264,7 @@ def rig_to_dict(rig: Rig) -> dict:
 def dump_rig(rig: Rig) -> str:
     header = (
         "# pneudiag rig description. SI units; the unit is the last part of each key.\n"
-        f"# Valve gain K of eq. (15) at the null: {valve_gain_at_null(rig):.4g} kg/s/V "
+        f"# Valve gain K of eq. (15) at the null (of the linear edge): {valve_gain_at_null(rig):.4g} kg/s/V "
         f"(set [valve] {GAIN_KEY} to scale max_orifice_area_m2 to a datasheet K).\n"
         f"# ISO 6358 sonic conductance of a fully open edge: {sonic_conductance(rig.valve.max_orifice_area_m2):.4g} "
         f"m^3/(s Pa) = {sonic_conductance(rig.valve.max_orifice_area_m2) * 1e8:.4g} l/(s bar), "

@@ -58,6 +58,16 @@ def numeric_linearisation(model: ActuatorModel, point: OperatingPoint, faults: P
     return A, B, model.derivatives(y, s, faults)[:4]
 
 
+def check_jacobian(model: ActuatorModel, point: OperatingPoint, faults: PlantFaults = PlantFaults()):
+    """linearise at ``point`` against central differences of the nonlinear model; the linear model."""
+    lin = linearise(model, point, faults=faults)
+    A, B, f0 = numeric_linearisation(model, point, faults)
+    assert_close(lin.A, A)
+    assert_close(lin.B.T, B.T)
+    assert_close(lin.f0.reshape(1, -1), f0.reshape(1, -1), rtol=1e-12)
+    return lin
+
+
 def assert_close(analytic, numeric, rtol=1e-5):
     """Element-wise relative agreement; exact zeros of the numeric Jacobian must be (near) zeros."""
     analytic, numeric = np.atleast_2d(analytic), np.atleast_2d(numeric)
@@ -68,12 +78,7 @@ def assert_close(analytic, numeric, rtol=1e-5):
 @pytest.mark.parametrize("rig_name", RIGS)
 @pytest.mark.parametrize("point", POINTS, ids=lambda p: f"v{p.velocity_m_per_s:g}_u{p.command_V}")
 def test_analytic_jacobian_matches_finite_differences(rig_name, point):
-    model = ActuatorModel(RIGS[rig_name])
-    lin = linearise(model, point)
-    A, B, f0 = numeric_linearisation(model, point)
-    assert_close(lin.A, A)
-    assert_close(lin.B.T, B.T)
-    assert_close(lin.f0.reshape(1, -1), f0.reshape(1, -1), rtol=1e-12)
+    lin = check_jacobian(ActuatorModel(RIGS[rig_name]), point)
     assert lin.B[0, 0] != 0.0 and lin.A[0, 3] != 0.0  # the checks above compared real numbers
 
 
@@ -356,3 +361,25 @@ def test_stribeck_friction_peaks_at_breakaway_and_decays_to_coulomb():
     assert slow == pytest.approx((model.coulomb + 6.0 * np.exp(-(4 * ve / 0.02) ** 2)) * np.tanh(4.0), rel=1e-12)
     assert fast == pytest.approx(model.coulomb, rel=1e-6)
     assert float(model.friction(-0.3)) == pytest.approx(-float(model.friction(0.3)))
+
+
+# --- a lapped valve with a non-linear flow characteristic (valve.lap, valve.flow_exponent) ----
+
+LAPPED = {"overlap": Rig().with_(valve=Valve(lap=0.03, flow_exponent=1.4)),
+          "underlap": Rig().with_(valve=Valve(lap=-0.03, flow_exponent=1.4)),
+          "underlap_linear": Rig().with_(valve=Valve(lap=-0.02))}
+
+
+@pytest.mark.parametrize("rig_name", LAPPED)
+@pytest.mark.parametrize("point", POINTS[1:], ids=lambda p: f"v{p.velocity_m_per_s:g}_u{p.command_V}")
+def test_jacobian_of_a_lapped_valve_matches_finite_differences(rig_name, point):
+    # B carries the edges' slope k e^(k-1) / (1 - lap) (model.valve.edge_opening).
+    check_jacobian(ActuatorModel(LAPPED[rig_name]), point)
+
+
+def test_an_overlapped_valve_has_no_gain_at_its_null_and_an_underlapped_one_has():
+    point = OperatingPoint(4.0e5, 3.0e5, 0.05, 0.0, 5.0)
+    assert linearise(ActuatorModel(LAPPED["overlap"]), point).valve_gain_p == 0.0  # inside the dead band
+    under = linearise(ActuatorModel(LAPPED["underlap_linear"]), point).valve_gain_p
+    linear = linearise(ActuatorModel(Rig()), point).valve_gain_p
+    assert under > linear > 0.0  # both edges open at the null: twice the one-sided slope / (1 - lap), not its mean
