@@ -260,9 +260,12 @@ def test_cli_stdin_jsonl_alarm_summary_report_and_exit_code(tmp_path):
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_cli_signal_writes_summary_and_report_and_exits_130(tmp_path, sig):
+    """Also when the process inherits SIGINT ignored, as `cmd &` in a script (no job control)
+    starts it: watch installs its own handler."""
     port = free_port()
     report = tmp_path / "r.md"
-    p = _cli("tcp://127.0.0.1:%d" % port, "--listen", "--format", "jsonl", "--report", report)
+    p = _cli("tcp://127.0.0.1:%d" % port, "--listen", "--format", "jsonl", "--report", report,
+             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     deadline = time.time() + 60
     while time.time() < deadline:  # wait for the listener
         try:

@@ -142,10 +142,15 @@ def watch_command(
     src = open_source(spec, sink, layout, listen=listen, bind=bind, qos=qos)
     runner = _CliRunner(session, sink, src, fmt, stale_after, exit_after_idle, publish_alarms, qos)
     old = signal.signal(signal.SIGTERM, _on_sigterm)
+    # Ctrl-C (SIGINT) ends the watch with its summary and report even when the process inherited
+    # SIGINT ignored, as a shell without job control starts a background command (`cmd &` in a
+    # script, nohup): Python then installs no KeyboardInterrupt handler of its own.
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         interrupted = runner.run()
     finally:
         signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGINT, old_int)
     results, rig_name = runner.results, (rigs[None].name if len(rigs) == 1 else None)
     if report:
         write_report(report, results, rig_name)
