@@ -243,10 +243,11 @@ def _cli(*args, stdin=None, **kw):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=ROOT, **kw)
 
 
-def test_cli_stdin_jsonl_alarm_summary_report_and_exit_code(tmp_path):
+def test_cli_stdin_jsonl_alarm_summary_report_and_exit_code(tmp_path, reap):
     report = tmp_path / "watch.json"
     with open(SAMPLES / "valve_null_shift.csv", "rb") as f:
         p = _cli("--format", "jsonl", "--report", report, stdin=f)
+        reap(p)
         out, err = p.communicate(timeout=300)
     assert p.returncode == 1, err
     lines = [json.loads(line) for line in out.decode().splitlines()]
@@ -259,13 +260,14 @@ def test_cli_stdin_jsonl_alarm_summary_report_and_exit_code(tmp_path):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_cli_signal_writes_summary_and_report_and_exits_130(tmp_path, sig):
+def test_cli_signal_writes_summary_and_report_and_exits_130(tmp_path, sig, reap):
     """Also when the process inherits SIGINT ignored, as `cmd &` in a script (no job control)
     starts it: watch installs its own handler."""
     port = free_port()
     report = tmp_path / "r.md"
     p = _cli("tcp://127.0.0.1:%d" % port, "--listen", "--format", "jsonl", "--report", report,
              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    reap(p)
     deadline = time.time() + 60
     while time.time() < deadline:  # wait for the listener
         try:

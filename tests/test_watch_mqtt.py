@@ -122,7 +122,7 @@ def test_csv_and_json_payloads_and_a_broker_restart(broker):
     th.join(10)
 
 
-def test_alarms_are_published_back_to_the_broker(broker):
+def test_alarms_are_published_back_to_the_broker(broker, reap):
     path = ROOT / "sample_logs" / "valve_null_shift.csv"
     log = read_log(path)
     act = log.actuator()
@@ -139,6 +139,7 @@ def test_alarms_are_published_back_to_the_broker(broker):
                           "--frame", ",".join(labels), "--meta", "valve_null_V=5", "--meta", "actuator=axis-1",
                           "--qos", "1", "--publish-alarms", "rig/alarms", "--format", "jsonl", "--exit-after-idle", "4"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=ROOT)
+    reap(p)
     pub = publisher(broker.port)
     line = p.stderr.readline().decode()  # the watcher says when it has subscribed
     assert "subscribed" in line, line
