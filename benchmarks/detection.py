@@ -287,6 +287,8 @@ def command_line(args) -> str:
         suite += " --sizes " + ",".join(f"{x:g}" for x in args.sizes)
     if getattr(args, "fault_profiles", 2) != 2:
         suite += f" --fault-profiles {args.fault_profiles}"
+    if getattr(args, "cusum_clip", None) is not None:
+        suite += f" --cusum-clip {args.cusum_clip:g}"
     return (f"python benchmarks/detection.py{suite}{' --quick' if args.quick else ''} --workers {args.workers} "
             f"--healthy-hours {args.healthy_hours:g}{iso}")
 
@@ -394,8 +396,15 @@ def main() -> None:
     ap.add_argument("--q-velocity-isolation", type=float,
                     help="velocity process noise of the isolation filters, (m/s)^2/s (default: FilterTuning's); "
                     "1e-5, detection's value, shows what the separate value buys")
+    ap.add_argument("--cusum-clip", type=float,
+                    help="the CUSUMs' clip of each normalised sample (default: engine.evaluate.CLIP), for "
+                    "comparing it by measurement; set before the pool forks, so the workers share it")
     ap.add_argument("--from-json", type=Path, help="re-render DIR/detection.md from a saved detection.json")
     args = ap.parse_args()
+    if args.cusum_clip is not None:
+        from pneudiag.engine import evaluate
+
+        evaluate.CLIP = args.cusum_clip
     if args.healthy_hours is None:
         args.healthy_hours = 1 / 3 if args.quick else 10.0
     if args.from_json:

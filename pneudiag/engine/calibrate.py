@@ -17,6 +17,7 @@ import numpy as np
 from ..logdata import ActuatorLog
 from ..model.actuator import ActuatorModel
 from ..model.params import Rig
+from . import evaluate
 from .calibration import Calibration
 from .evaluate import (DEFAULT_FALSE_ALARM_HOURS, K_MEAN, K_VAR, KINDS, MAX_TAIL_SHAPE, ChannelNorm, calibrate_threshold,
                        cusum_run, excursion_peaks)
@@ -197,7 +198,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     peaks: dict[tuple[str, str], list[np.ndarray]] = {}
     for rnames, x, mask in x_logs:
         for j, rname in enumerate(rnames):
-            g, _ = cusum_run(x[:, j], mask, K_MEAN, K_VAR, np.zeros(3))
+            g, _ = cusum_run(x[:, j], mask, K_MEAN, K_VAR, np.zeros(3), evaluate.CLIP)
             for i, kind in enumerate(KINDS):
                 peaks.setdefault((rname, kind), []).append(excursion_peaks(g[:, i]))
     # The budget is the actuator's: any of its statistics may raise the one false alarm per

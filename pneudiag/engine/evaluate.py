@@ -36,13 +36,14 @@ from .modelerror import ErrorMap
 
 K_MEAN = 0.5  # detects a mean shift of ~1 sigma fastest
 K_VAR = 1.5  # detects a variance ratio of ~2.5 and more
+CLIP = 6.0  # cusum_run's clip: the most one sample adds is CLIP - k (mean), CLIP^2 - 1 - k_v (variance)
 KINDS = ("up", "down", "var")
 DEFAULT_FALSE_ALARM_HOURS = 100.0
 MIN_THRESHOLD = 8.0
 
 
 @njit(cache=True)
-def cusum_run(x, mask, k_mean, k_var, g0, clip=6.0):
+def cusum_run(x, mask, k_mean, k_var, g0, clip=CLIP):
     """Three CUSUMs over x (n,); masked or NaN samples hold the statistics. Returns (n, 3) and the last state.
 
     Each sample is clipped to +-clip first, so that one outlier of a healthy residual (a fast

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from . import evaluate
 from .evaluate import K_MEAN, K_VAR, KINDS, cusum_run
 
 END_STOP_MARGIN_M = 1e-3  # closer than this to an end is contact: the model's stops are idealised
@@ -145,7 +146,7 @@ class ResidualStage:
 
 
 @njit(cache=True)
-def _cusum_block(x, mask, k_mean, k_var, g, h, last_zero, fired, k0, keep):
+def _cusum_block(x, mask, k_mean, k_var, g, h, last_zero, fired, k0, keep, clip):
     """cusum_run over every residual column from state g (m, 3); first crossings since re-arm.
 
     last_zero (m, 3): absolute index of the latest sample each statistic was <= 0 (-1: none
@@ -158,7 +159,7 @@ def _cusum_block(x, mask, k_mean, k_var, g, h, last_zero, fired, k0, keep):
     peak = np.zeros((m, 3))
     stats = np.empty((n if keep else 0, m, 3))
     for j in range(m):
-        out, gj = cusum_run(x[:, j], mask, k_mean, k_var, g[j].copy())
+        out, gj = cusum_run(x[:, j], mask, k_mean, k_var, g[j].copy(), clip)
         for i in range(3):
             lz = last_zero[j, i]
             hi = h[j, i]
@@ -197,7 +198,7 @@ class CusumStage:
         ordered by alarm then onset), peak ratios (m, 3) and the statistics (n, m, 3) if ``keep``."""
         x = np.ascontiguousarray(x, dtype=np.float64).reshape(len(mask), len(self.names))
         cross, peak, stats = _cusum_block(x, np.ascontiguousarray(mask), K_MEAN, K_VAR, self.g, self.h,
-                                          self.last_zero, self.fired, k0, keep)
+                                          self.last_zero, self.fired, k0, keep, evaluate.CLIP)
         hits = []
         for j, i in zip(*np.nonzero(cross[:, :, 1] >= 0)):
             hits.append((self.names[j], KINDS[i], int(cross[j, i, 0]), int(cross[j, i, 1])))
