@@ -128,8 +128,12 @@ def derivs(y, u, stuck, P, F, h, out):
     m_ar = iso_flow(edge_conductance(-s, g, P), b, ptp, P_ATM)
     m_pb = iso_flow(edge_conductance(-s, g, P), b, ps, ptn)
     m_br = iso_flow(edge_conductance(s, g, P), b, ptn, P_ATM)
-    m_tp = iso_flow(P[I_CTUBE], P[I_BTUBE], ptp, pp)
-    m_tn = iso_flow(P[I_CTUBE], P[I_BTUBE], ptn, pn)
+    if P[I_CTUBE] > 0.0:
+        m_tp = iso_flow(P[I_CTUBE], P[I_BTUBE], ptp, pp)
+        m_tn = iso_flow(P[I_CTUBE], P[I_BTUBE], ptn, pn)
+    else:  # no tube (an idealised rig, benchmarks/ablation_foreign.py): the valve port is the chamber
+        m_tp = m_pa - m_ar
+        m_tn = m_pb - m_br
     m_lp = iso_flow(F[F_LEAK_P], b, pp, P_ATM)
     m_ln = iso_flow(F[F_LEAK_N], b, pn, P_ATM)
     m_int = iso_flow(P[I_CINT0] + F[F_LEAK_INT], b, pp, pn)
@@ -140,8 +144,12 @@ def derivs(y, u, stuck, P, F, h, out):
     vn = P[I_VDN] + P[I_AN] * (P[I_L] - min(max(x, 0.0), P[I_L]))
     out[PP] = n / vp * (rt * (m_tp - m_lp - m_int) - pp * P[I_AP] * v)
     out[PN] = n / vn * (rt * (m_tn - m_ln + m_int) + pn * P[I_AN] * v)
-    out[PTP] = n * rt / P[I_VTP] * (m_pa - m_ar - m_tp)
-    out[PTN] = n * rt / P[I_VTN] * (m_pb - m_br - m_tn)
+    if P[I_CTUBE] > 0.0:
+        out[PTP] = n * rt / P[I_VTP] * (m_pa - m_ar - m_tp)
+        out[PTN] = n * rt / P[I_VTN] * (m_pb - m_br - m_tn)
+    else:  # port and chamber pressure start equal and stay so
+        out[PTP] = out[PP]
+        out[PTN] = out[PN]
     out[PS] = n * rt / P[I_VSUP] * (m_sup - m_pa - m_pb)
     # friction (Karnopp stick band, Stribeck when sliding); seals squeeze harder with pressure
     fr = F[F_FRICTION]

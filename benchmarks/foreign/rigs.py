@@ -92,6 +92,9 @@ class ForeignRig:
     ki_V_per_m_s: float
     kd_V_s_per_m: float
     velocity_filter_hz: float
+    # Parts of the physics replaced by the ideal (benchmarks/ablation_foreign.py): "tube" (no tube
+    # resistance: its volume joins the chamber's), "supply" (no droop: a supply line of no resistance).
+    idealised: tuple[str, ...] = ()
 
     @property
     def area_p_m2(self) -> float:
@@ -130,6 +133,12 @@ class ForeignRig:
         P[plant.I_WN], P[plant.I_ZETA] = 2 * math.pi * self.spool_hz, self.spool_damping
         P[plant.I_PREG], P[plant.I_CSUP], P[plant.I_VSUP] = self.regulator_Pa, self.supply_line_C, self.supply_volume_m3
         P[plant.I_CINT0] = self.seal_leak_C
+        if "tube" in self.idealised:
+            P[plant.I_VDP] += tube_v
+            P[plant.I_VDN] += tube_v
+            P[plant.I_CTUBE] = 0.0  # plant.derivs: the valve port is the chamber
+        if "supply" in self.idealised:
+            P[plant.I_VSUP] = 1e3  # a reservoir: the valve sees the regulator's pressure whatever the flow
         return P
 
     def sensor_ranges(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
