@@ -28,6 +28,7 @@ from pneudiag.cli import app
 from pneudiag.errors import UsageError
 from pneudiag.fit import GAIN_KEY, IDENTIFIABLE, ExcitationError, identify, rig_value
 from pneudiag.fit.identify import NOT_REQUESTED
+from pneudiag.fit.signals import quantisation_step
 from pneudiag.io import write_log
 from pneudiag.logdata import ActuatorLog, Log
 from pneudiag.model.params import Rig
@@ -57,6 +58,10 @@ TOLERANCE = {
     "sensors.position_noise_m": 0.05,
     "sensors.pressure_noise_Pa": 0.05,
     "sensors.acceleration_noise_m_per_s2": 0.05,
+    # the ADC steps the simulator quantised with (the built-in rig's): read off the readings' lattice
+    "sensors.position_resolution_m": 1e-6,
+    "sensors.pressure_resolution_Pa": 1e-6,
+    "sensors.acceleration_resolution_m_per_s2": 1e-6,
 }
 
 
@@ -92,7 +97,10 @@ def test_fit_recovers_the_true_parameters(result, key):
     assert p.identified, f"{key} refused: {p.reason}"
     assert p.start == rig_value(Rig(), key)
     assert abs(_error(key, p.value)) <= TOLERANCE[key], f"{key}: fitted {p.value:.4g}, truth {rig_value(TRUTH, key):.4g}"
-    assert p.stderr is not None and p.stderr > 0
+    if "resolution" in key:  # read off the lattice, not estimated: no standard error
+        assert p.stderr is None
+    else:
+        assert p.stderr is not None and p.stderr > 0
     assert rig_value(result.rig, key) == p.value  # the fitted rig carries it
 
 
@@ -394,3 +402,65 @@ def test_a_linear_valve_is_not_given_a_lap_or_a_bend(result):
         p = result.parameter(key)
         assert abs(p.value - truth) <= tol, (key, p.value, p.reason)
         assert rig_value(result.rig, key) == p.value
+
+
+# --- the sensors' ADC steps ---------------------------------------------------------------------
+
+
+def test_quantisation_step_reads_the_lattice_and_refuses_continuous_readings():
+    rng = np.random.default_rng(3)
+    x = 0.15 + 0.1 * np.sin(np.linspace(0, 20, 50_000)) + rng.normal(0, 2e-5, 50_000)
+    q = 0.33 / 4096  # a 12-bit sensor over 330 mm
+    assert quantisation_step(np.round(x / q) * q) == pytest.approx(q, rel=1e-9)
+    # offset lattice, and the readings logged in mm then converted to m (float rounding apart)
+    assert quantisation_step(-0.005 + np.round((x + 0.005) / q) * q) == pytest.approx(q, rel=1e-9)
+    assert quantisation_step(np.round(x * 1e3 / (q * 1e3)) * (q * 1e3) / 1e3) == pytest.approx(q, rel=1e-9)
+    # a CSV written with six decimals is quantised to 1e-6 whatever the sensor
+    assert quantisation_step(np.round(x, 6)) == pytest.approx(1e-6, rel=1e-6)
+    assert quantisation_step(x) is None  # continuous readings: no lattice
+    assert quantisation_step(np.array([1.0, 2.0, np.nan])) is None  # too few distinct readings to tell
+    assert quantisation_step(np.full(100, np.nan)) is None
+
+
+def test_fit_finds_a_coarse_adcs_step_and_the_noise_under_it():
+    """A 12-bit position sensor (80 um steps) over 9 um of noise, 270 Pa pressure steps: the
+    fit finds the steps, and the noise levels come out right with the quantisation taken off."""
+    coarse = TRUTH.with_(sensors=dataclasses.replace(TRUTH.sensors, position_resolution_m=8e-5, position_noise_m=9e-6,
+                                                     pressure_resolution_Pa=270.0, acceleration_resolution_m_per_s2=0.05))
+    logs = [(f"{p}.csv", simulate(coarse, SimConfig(profile=p, duration_s=20.0, seed=s))[0].actuator())
+            for p, s in (("track", 11), ("chirp", 12))]
+    fit = identify(logs, Rig(), only={"sensors.position_resolution_m", "sensors.pressure_resolution_Pa",
+                                      "sensors.acceleration_resolution_m_per_s2", "sensors.position_noise_m",
+                                      "sensors.pressure_noise_Pa"})
+    for key, true in (("sensors.position_resolution_m", 8e-5), ("sensors.pressure_resolution_Pa", 270.0),
+                      ("sensors.acceleration_resolution_m_per_s2", 0.05)):
+        p = fit.parameter(key)
+        assert p.identified and p.value == pytest.approx(true, rel=1e-6) and "lattice" in p.reason, (key, p)
+        assert rig_value(fit.rig, key) == pytest.approx(true, rel=1e-6)
+    assert fit.parameter("sensors.pressure_noise_Pa").value == pytest.approx(800.0, rel=0.05)
+    # The detection filter's measurement variance holds the step: noise^2 + q^2 / 12. Under a
+    # step 9 x the noise the noise itself is barely seen, but the total is what the filter needs.
+    from pneudiag.engine.generator import measurement_variances
+    from pneudiag.model.actuator import ActuatorModel
+
+    R = measurement_variances(ActuatorModel(fit.rig))
+    assert R[0] == pytest.approx(fit.parameter("sensors.position_noise_m").value ** 2 + 8e-5**2 / 12, rel=1e-9)
+    assert math.sqrt(R[0]) == pytest.approx(math.sqrt(9e-6**2 + 8e-5**2 / 12), rel=0.1)  # 6 % low on this log
+    # Before the step was fitted: the noise estimated as if the built-in 5 um step were the ADC's.
+    # The SG residual's robust spread of a quantised signal misses part of q^2 / 12, so R came out
+    # too small, and a piston at rest whose reading toggles between two codes looked like a fault.
+    from pneudiag.fit.signals import noise_std
+
+    q0 = Rig().sensors.position_resolution_m
+    sd0 = noise_std(np.asarray(logs[0][1]["position"], float), q0)[0]
+    true_sd = math.sqrt(9e-6**2 + 8e-5**2 / 12)
+    assert math.sqrt(sd0**2 + q0**2 / 12) < 0.85 * true_sd  # 21 % low on this log
+
+
+def test_continuous_readings_keep_the_start_resolution_and_say_why():
+    act = _sim("track", 5, duration=10.0)
+    jitter = np.random.default_rng(1).normal(0, 1e-9, act.n_samples)  # off any lattice
+    smooth = dataclasses.replace(act, signals={**act.signals, "position": np.asarray(act["position"], float) + jitter})
+    fit = identify([("smooth.csv", smooth)], Rig(), only={"sensors.position_resolution_m"})
+    p = fit.parameter("sensors.position_resolution_m")
+    assert not p.identified and "no common step" in p.reason and p.value == Rig().sensors.position_resolution_m

@@ -67,7 +67,10 @@ error above 0.05 V, a lap's above 0.01 (of the half-stroke), an exponent's above
 that ran into a bound. Refused parameters are then held at their start
 values and the rest fitted again, so the written rig is one consistent fit.
 
-Sensor noise: the robust spread of each signal's high-frequency residual (fit.signals).
+Sensor resolution: each channel's ADC step, read off the lattice its readings lie on
+(fit.signals.quantisation_step); the filter's measurement variance is noise^2 + step^2 / 12.
+Sensor noise: the robust spread of each signal's high-frequency residual, that quantisation
+taken off (fit.signals).
 
 How well the model holds: per equation, R^2 (= VAF as a fraction) of the measured quantity
 (net pneumatic force, each chamber's pressure rate) and the operating regions where it fits
@@ -93,7 +96,7 @@ from ..model.params import GAMMA_AIR, R_AIR_J_PER_KG_K, Rig
 from ..model.valve import P_CRIT
 from ..model.valve import edge_opening_array, orifice_flow
 from .friction import fit_regression, r2, stribeck_column, worst_regions
-from .signals import END_STOP_MARGIN_M, Smoother, dilate, noise_std, odd_window, spool_opening
+from .signals import END_STOP_MARGIN_M, Smoother, dilate, noise_std, odd_window, quantisation_step, spool_opening
 
 # --- the parameters -------------------------------------------------------------------------
 
@@ -115,10 +118,12 @@ MASS_KEYS = ("cylinder.dead_volume_p_m3", "cylinder.dead_volume_n_m3", "valve.ma
              "valve.null_leak_area_m2", "valve.null_V", "valve.critical_pressure_ratio", "cylinder.polytropic_index",
              "valve.lap", "valve.flow_exponent")
 NOISE_KEYS = ("sensors.position_noise_m", "sensors.pressure_noise_Pa", "sensors.acceleration_noise_m_per_s2")
+RESOLUTION_KEYS = ("sensors.position_resolution_m", "sensors.pressure_resolution_Pa",
+                   "sensors.acceleration_resolution_m_per_s2")
 SUPPLY_KEY = "supply.supply_pressure_Pa"
 NOT_REQUESTED = "not requested"
 GAIN_KEY = "valve.gain_kg_per_s_per_V"  # K of eq. (15): derived from max_orifice_area_m2, not a rig field
-IDENTIFIABLE = MASS_KEYS[2:4] + MASS_KEYS[4:] + FORCE_KEYS + MASS_KEYS[:2] + NOISE_KEYS + (SUPPLY_KEY,)
+IDENTIFIABLE = MASS_KEYS[2:4] + MASS_KEYS[4:] + FORCE_KEYS + MASS_KEYS[:2] + RESOLUTION_KEYS + NOISE_KEYS + (SUPPLY_KEY,)
 # Derived rows of the result (not rig fields of their own): the ISO 6358 sonic conductance.
 CONDUCTANCE_KEY = "valve.sonic_conductance_m3_per_s_Pa"
 UNITS = {
@@ -130,6 +135,8 @@ UNITS = {
     CONDUCTANCE_KEY: "m^3/(s Pa)",
     "cylinder.dead_volume_p_m3": "m^3", "cylinder.dead_volume_n_m3": "m^3",
     "sensors.position_noise_m": "m", "sensors.pressure_noise_Pa": "Pa", "sensors.acceleration_noise_m_per_s2": "m/s^2",
+    "sensors.position_resolution_m": "m", "sensors.pressure_resolution_Pa": "Pa",
+    "sensors.acceleration_resolution_m_per_s2": "m/s^2",
     SUPPLY_KEY: "Pa",
 }
 
@@ -994,8 +1001,40 @@ def _bound_text(value: float, lo: float, hi: float) -> str:
 # --- sensor noise and supply ----------------------------------------------------------------
 
 
+_RESOLUTION_CHANNELS = {"sensors.position_resolution_m": ("position",),
+                        "sensors.pressure_resolution_Pa": ("pressure_p", "pressure_n"),
+                        "sensors.acceleration_resolution_m_per_s2": ("acceleration",)}
+
+
+def _fit_resolution(acts: list[tuple[str, ActuatorLog]], free: list[str], out: dict) -> None:
+    """Each channel's ADC step (fit.signals.quantisation_step), the median over its signals."""
+    for key in free:
+        channels = _RESOLUTION_CHANNELS[key]
+        steps, continuous = [], 0
+        for _, act in acts:
+            for ch in channels:
+                if act.has(ch):
+                    q = quantisation_step(np.asarray(act[ch], float))
+                    if q is None:
+                        continuous += 1
+                    else:
+                        steps.append(q)
+        if not steps:
+            why = (f"the {' and '.join(channels)} readings lie on no common step (a continuous or resampled signal)"
+                   if continuous else f"no {' or '.join(channels)} channel")
+            out[key] = (None, None, why + ": start value kept")
+            continue
+        q = float(np.median(steps))
+        spread = float(np.max(np.abs(np.asarray(steps) / q - 1.0)))
+        out[key] = (q, None, f"the step of the readings' lattice (ADC), {len(steps)} signal(s)"
+                    + (f", which differ by up to {100 * spread:.0f} %" if spread > 0.01 else ""))
+
+
 def _fit_noise(acts: list[tuple[str, ActuatorLog]], start: Rig, free: list[str], out: dict) -> None:
     s = start.sensors
+    if any(k in out and out[k][0] is not None for k in RESOLUTION_KEYS):  # the quantisation just found
+        s = dataclasses.replace(s, **{k.split(".", 1)[1]: out[k][0] for k in RESOLUTION_KEYS
+                                      if k in out and out[k][0] is not None})
     spec = {
         "sensors.position_noise_m": (("position",), s.position_resolution_m),
         "sensors.pressure_noise_Pa": (("pressure_p", "pressure_n"), s.pressure_resolution_Pa),
@@ -1090,6 +1129,7 @@ def identify(logs: list[tuple[str, ActuatorLog]], start: Rig, *, only: set[str] 
     notes: list[str] = []
     _fit_force(used_logs, start, [k for k in wanted if k in FORCE_KEYS], out, quality, notes)
     _fit_mass(used_logs, start, model, [k for k in wanted if k in MASS_KEYS], out, quality, notes)
+    _fit_resolution(used_acts, [k for k in wanted if k in RESOLUTION_KEYS], out)
     _fit_noise(used_acts, start, [k for k in wanted if k in NOISE_KEYS], out)
     if SUPPLY_KEY in wanted:
         _fit_supply(used_acts, out)

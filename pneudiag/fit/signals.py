@@ -78,6 +78,40 @@ def spool_opening(command_v: np.ndarray, null_v: float, half_range_v: float, tau
     return out
 
 
+LATTICE_MIN_VALUES = 10  # distinct readings needed to tell an ADC's step
+LATTICE_TOLERANCE = 0.02  # a reading within 2 % of a step of the lattice lies on it
+LATTICE_SHARE = 0.98  # and this share of the distinct readings must
+
+
+def quantisation_step(y: np.ndarray) -> float | None:
+    """The ADC step of a logged channel, or None when its readings lie on no lattice.
+
+    A converter of step q reports lo + k q: the distinct readings differ by whole multiples of
+    q, the smallest difference (two neighbouring codes the noise visits) is q itself. Readings
+    a float rounding apart (a unit conversion on the way to the log) count as one. A
+    continuous channel (floats, a filtered or resampled signal) has distinct readings at no
+    common step, and gets None. The step matters beyond the noise level: the filter's
+    measurement variance is noise^2 + q^2 / 12, and a piston at rest whose reading toggles
+    between two codes is a residual of up to q / 2 that a noise-only variance takes for a fault
+    (a 12-bit position sensor on a 320 mm stroke: q = 0.08 mm, 3-15 x the noise)."""
+    z = np.asarray(y, dtype=float)
+    z = z[np.isfinite(z)]
+    if not len(z):
+        return None
+    u = np.unique(z)
+    scale = max(float(np.max(np.abs(u))), 1e-300)
+    keep = np.concatenate([[True], np.diff(u) > 1e-9 * scale])  # merge float-rounding neighbours
+    u = u[keep]
+    if len(u) < LATTICE_MIN_VALUES:
+        return None
+    q = float(np.min(np.diff(u)))
+    k = (u - u[0]) / q
+    on = np.abs(k - np.round(k)) < LATTICE_TOLERANCE
+    if on.mean() < LATTICE_SHARE or float(np.max(k)) > 1e7:  # 1e7 codes: no converter, a float's last digits
+        return None
+    return q
+
+
 def noise_std(y: np.ndarray, resolution: float = 0.0) -> tuple[float, float, int]:
     """White measurement noise of a signal: (std, its standard error, samples used).
 
