@@ -289,6 +289,8 @@ def command_line(args) -> str:
         suite += f" --fault-profiles {args.fault_profiles}"
     if getattr(args, "cusum_clip", None) is not None:
         suite += f" --cusum-clip {args.cusum_clip:g}"
+    if getattr(args, "max_tail_shape", None) is not None:
+        suite += f" --max-tail-shape {args.max_tail_shape:g}"
     return (f"python benchmarks/detection.py{suite}{' --quick' if args.quick else ''} --workers {args.workers} "
             f"--healthy-hours {args.healthy_hours:g}{iso}")
 
@@ -399,12 +401,17 @@ def main() -> None:
     ap.add_argument("--cusum-clip", type=float,
                     help="the CUSUMs' clip of each normalised sample (default: engine.evaluate.CLIP), for "
                     "comparing it by measurement; set before the pool forks, so the workers share it")
+    ap.add_argument("--max-tail-shape", type=float,
+                    help="the cap on the thresholds' generalised Pareto shape (default: engine.evaluate.MAX_TAIL_SHAPE), "
+                    "likewise for comparing it by measurement")
     ap.add_argument("--from-json", type=Path, help="re-render DIR/detection.md from a saved detection.json")
     args = ap.parse_args()
-    if args.cusum_clip is not None:
-        from pneudiag.engine import evaluate
+    from pneudiag.engine import evaluate
 
+    if args.cusum_clip is not None:
         evaluate.CLIP = args.cusum_clip
+    if args.max_tail_shape is not None:
+        evaluate.MAX_TAIL_SHAPE = args.max_tail_shape
     if args.healthy_hours is None:
         args.healthy_hours = 1 / 3 if args.quick else 10.0
     if args.from_json:

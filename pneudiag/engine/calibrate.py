@@ -19,7 +19,7 @@ from ..model.actuator import ActuatorModel
 from ..model.params import Rig
 from . import evaluate
 from .calibration import Calibration
-from .evaluate import (DEFAULT_FALSE_ALARM_HOURS, K_MEAN, K_VAR, KINDS, MAX_TAIL_SHAPE, ChannelNorm, calibrate_threshold,
+from .evaluate import (DEFAULT_FALSE_ALARM_HOURS, K_MEAN, K_VAR, KINDS, ChannelNorm, calibrate_threshold,
                        cusum_run, excursion_peaks)
 from .generator import FilterTuning
 from .kalman import KalmanResidual
@@ -207,7 +207,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     per_statistic_hours = false_alarm_hours * len(peaks)
 
     def shape_for(rname: str) -> float:
-        return MAX_TAIL_SHAPE if max_tail_shape is None else max_tail_shape
+        return evaluate.MAX_TAIL_SHAPE if max_tail_shape is None else max_tail_shape
 
     for (rname, kind), chunks in peaks.items():
         # A mapped residual's tail is the rare fast transients the map leaves, few in a few
