@@ -291,6 +291,8 @@ def command_line(args) -> str:
         suite += f" --cusum-clip {args.cusum_clip:g}"
     if getattr(args, "max_tail_shape", None) is not None:
         suite += f" --max-tail-shape {args.max_tail_shape:g}"
+    if getattr(args, "model_error", None) is not None:
+        suite += " --model-error " + ",".join(f"{v:g}" for v in args.model_error)
     return (f"python benchmarks/detection.py{suite}{' --quick' if args.quick else ''} --workers {args.workers} "
             f"--healthy-hours {args.healthy_hours:g}{iso}")
 
@@ -404,6 +406,9 @@ def main() -> None:
     ap.add_argument("--max-tail-shape", type=float,
                     help="the cap on the thresholds' generalised Pareto shape (default: engine.evaluate.MAX_TAIL_SHAPE), "
                     "likewise for comparing it by measurement")
+    ap.add_argument("--model-error", type=lambda v: tuple(float(x) for x in v.split(",")), metavar="FLOW,FORCE",
+                    help="foreign suite: hold the detection filter's relative flow and force errors at these "
+                    "(non-zero) values instead of choosing them by likelihood on the commissioning logs")
     ap.add_argument("--from-json", type=Path, help="re-render DIR/detection.md from a saved detection.json")
     args = ap.parse_args()
     from pneudiag.engine import evaluate
@@ -412,6 +417,11 @@ def main() -> None:
         evaluate.CLIP = args.cusum_clip
     if args.max_tail_shape is not None:
         evaluate.MAX_TAIL_SHAPE = args.max_tail_shape
+    if args.model_error is not None:
+        import detection_foreign
+
+        flow, force = args.model_error
+        detection_foreign.TUNING = FilterTuning(flow_error=flow, force_error=force)
     if args.healthy_hours is None:
         args.healthy_hours = 1 / 3 if args.quick else 10.0
     if args.from_json:

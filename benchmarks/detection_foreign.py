@@ -41,6 +41,7 @@ QUICK_HEALTHY_LOG_S = 120.0
 TRAIN_LOG_S = 30.0
 SCALES = (1.0, 0.5, 0.25, 0.125)
 HEALTHY_ORDER = ("track", "square", "track-sine", "sine")  # closed and open loop alternating
+TUNING = None  # the detection filter's tuning for commissioning (detection.py --model-error); None: calibrate's choice
 
 
 def user_start(nameplate) -> Rig:
@@ -99,7 +100,8 @@ def fit_foreign(rig, train_minutes: float) -> tuple[Rig | None, dict]:
         info["fit"] = f"crashed: {type(exc).__name__}: {exc}"
         info["fit_traceback"] = traceback.format_exc(limit=4)
     try:
-        fitted, notes = commission([(n, a, rig.nameplate.null_V) for n, a in logs], fitted, source="benchmark fit")
+        fitted, notes = commission([(n, a, rig.nameplate.null_V) for n, a in logs], fitted, source="benchmark fit",
+                                   tuning=TUNING)
         info["calibration_notes"] = notes
         info["thresholds"] = thresholds_summary(fitted.calibration)
         return replace(fitted, name=f"fitted-{rig.name}"), info
