@@ -322,8 +322,17 @@ class Whitener:
         if los:  # one filter, one operating point: the channels share the training range
             self.lo, self.hi = np.min(los, axis=0), np.max(his, axis=0)
         self.hist = np.zeros((m, p))
-        self.n_judged = 0  # unmasked samples seen, and how many lay outside the training range
-        self.n_outside = 0
+        # unmasked samples seen, and how many lay outside the training range: an array that the
+        # compiled passes (normalise_whiten, engine.fastpath) add to in place
+        self.counts = np.zeros(2, dtype=np.int64)
+
+    @property
+    def n_judged(self) -> int:
+        return int(self.counts[0])
+
+    @property
+    def n_outside(self) -> int:
+        return int(self.counts[1])
 
     @property
     def any(self) -> bool:
@@ -355,20 +364,17 @@ class Whitener:
                  zs: np.ndarray, u_open: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """``push`` of the normalised innovations of the ``used`` channels (calibration mean and
         std), computed from the raw innovations and their variances in the same compiled pass."""
-        counts = np.zeros(2, dtype=np.int64)
         x = normalise_whiten(innov, svar, np.flatnonzero(used), np.ascontiguousarray(mean, dtype=float),
                              np.ascontiguousarray(std, dtype=float), zs, np.ascontiguousarray(u_open, dtype=float),
                              self.model.params, self.F, self.model.stroke, np.ascontiguousarray(mask),
                              np.array(self.active, dtype=np.bool_), self.beta, self.gamma, self.ar, self.sd, self.lo,
-                             self.hi, self.hist, counts)
-        self.n_judged += int(counts[0])
-        self.n_outside += int(counts[1])
+                             self.hi, self.hist, self.counts)
         return x
 
     def _count_outside(self, Mf: np.ndarray, Vf: np.ndarray, mask: np.ndarray) -> None:
         judged, outside = count_outside(Mf, Vf, np.ascontiguousarray(mask), self.lo, self.hi)
-        self.n_judged += judged
-        self.n_outside += outside
+        self.counts[0] += judged
+        self.counts[1] += outside
 
     @property
     def outside_fraction(self) -> float:

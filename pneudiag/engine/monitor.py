@@ -67,7 +67,16 @@ class History:
         self.Y = np.empty((cap, 4))
         self.mask = np.empty(cap, dtype=bool)
         self.zs = np.empty((cap, nz))
-        self.end = 0  # absolute index one past the newest sample
+        self._end = np.zeros(1, dtype=np.int64)  # an array: engine.fastpath's step appends in place
+
+    @property
+    def end(self) -> int:
+        """Absolute index one past the newest sample."""
+        return int(self._end[0])
+
+    @end.setter
+    def end(self, value: int) -> None:
+        self._end[0] = value
 
     @property
     def oldest(self) -> int:
@@ -103,7 +112,7 @@ class Monitor:
 
     def __init__(self, diagnoser, actuator: str, channels, *, file: str = "<stream>", null_v: float | None = None,
                  metadata: dict | None = None, keep_traces: bool = False, lookback_s: float = LOOKBACK_S,
-                 pipelined: bool = False):
+                 pipelined: bool = False, fast: bool = True):
         from .pipeline import Plausibility
 
         self.diag, self.model = diagnoser, diagnoser.model
@@ -148,10 +157,30 @@ class Monitor:
 
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"pneudiag-filter-{actuator}")
         self._inflight: tuple | None = None
+        # The armed step in one compiled call (engine.fastpath), once started; not with traces
+        # (kept per piece by the stages) nor pipelined (analyze's whole-log pushes gain nothing).
+        self.fast = fast and not keep_traces and not pipelined
+        self._fast = None
 
     # -- input ------------------------------------------------------------------------------
     def push(self, t, signals: dict) -> list[dict]:
         """Samples (t (n,) in s, each channel (n,) in SI); returns the events they raised."""
+        if self._fast is not None and self.state == ARMED:
+            events = self._fast.push(t, signals)
+            if events is not None:
+                return events
+        return self._push(t, signals)
+
+    def push_rows(self, t, R: np.ndarray, cols: np.ndarray, names: list[str]) -> list[dict]:
+        """``push`` of rows R (n, k) in SI whose columns are the channels ``names``; ``cols`` (6,)
+        the column of each of engine.fastpath.INPUTS (-1: none). A stream's frame, without a dict."""
+        if self._fast is not None and self.state == ARMED and 0 < len(t) <= self._fast.max_n:
+            events = self._fast.rows(t, R, cols)
+            if events is not None:
+                return events
+        return self._push(t, {ch: R[:, j] for j, ch in enumerate(names)})
+
+    def _push(self, t, signals: dict) -> list[dict]:
         t = np.asarray(t, dtype=float)
         if not len(t):
             return []
@@ -207,7 +236,12 @@ class Monitor:
         self.last_processed_t = float(t[0]) - self.dt
         self._peak = np.zeros((len(self.names), 3))  # g / h since the last snapshot
         self.latched = np.zeros((len(self.names), 3), dtype=bool)
-        return self._process(t, sig)
+        events = self._process(t, sig)
+        if self.fast:
+            from .fastpath import FastPath
+
+            self._fast = FastPath(self)
+        return events
 
     def _process(self, t, sig) -> list[dict]:
         events = []
@@ -286,14 +320,19 @@ class Monitor:
             self._traces.append([a, None, None, None, None, stats])
         return hits
 
-    def _evaluate(self, x, mask, k0) -> list[dict]:
+    def _evaluate(self, x, mask, k0, armed: list | None = None) -> list[dict]:
+        """The latch rule over a piece. ``armed``: the crossings the armed CUSUMs already found over
+        the whole piece (engine.fastpath ran them, in the ARMED state, from the piece's start)."""
         events = []
         n = len(mask)
         pos = 0
         while pos < n:
             a = k0 + pos
             if self.state == ARMED:
-                hits = self._cusum(x, mask, a, pos, n)
+                if armed is not None:
+                    hits, armed = armed, None
+                else:
+                    hits = self._cusum(x, mask, a, pos, n)
                 if not hits:
                     break
                 first = hits[0]

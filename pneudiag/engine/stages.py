@@ -61,36 +61,82 @@ def _contact_causal(x, stroke, dt, hold, state):
     return contact, held
 
 
+COUNT_KEYS = ("filter start-up", "end-stop contact", "missing samples", "time gap")  # CausalMask.counts
+
+
+@njit(cache=True)
+def causal_mask(t, x, Y, stroke, dt, hold, state, clock, counts):
+    """CausalMask.push over a chunk (compiled, so that engine.fastpath calls it from its step).
+
+    x (n,) the position readings, or empty when the log has none; clock (2,): the start of the
+    current filter run and whether it follows a time gap (0/1); counts (4,): samples masked for
+    each of COUNT_KEYS, added to. A sample is masked in the start-up (t - t_start < WARMUP_S),
+    in end-stop contact and its hold (_contact_causal), and where no sensor reads (all NaN);
+    each is counted under the first of these reasons that applies.
+    """
+    n = t.shape[0]
+    mask = np.empty(n, dtype=np.bool_)
+    n_warm = 0
+    for i in range(n):
+        w = t[i] - clock[0] < WARMUP_S
+        mask[i] = w
+        if w:
+            n_warm += 1
+    restarted = clock[1] > 0.5
+    counts[3 if restarted else 0] += n_warm
+    if restarted and n_warm < n:
+        clock[1] = 0.0
+    if x.shape[0] > 0:
+        _, held = _contact_causal(x, stroke, dt, hold, state)
+        for i in range(n):
+            if held[i] and not mask[i]:
+                counts[1] += 1
+                mask[i] = True
+    for i in range(n):
+        gap = True
+        for c in range(Y.shape[1]):
+            if np.isfinite(Y[i, c]):
+                gap = False
+                break
+        if gap and not mask[i]:
+            counts[2] += 1
+            mask[i] = True
+    return mask
+
+
 class CausalMask:
-    """Where the model is not trusted, sample by sample; counts of why, for the report."""
+    """Where the model is not trusted, sample by sample; counts of why, for the report.
+
+    The state is held in arrays (the contact test's, the clock, the counts) that the compiled
+    step of engine.fastpath updates in place: either path continues where the other left off."""
 
     def __init__(self, stroke: float, dt: float, has_position: bool):
         self.stroke, self.dt, self.has_position = stroke, dt, has_position
         self.hold = max(1, int(END_STOP_DILATE_S / dt))
         self._state = np.array([np.nan, 0.0, 0.0, 1e18])
-        self.t_start: float | None = None  # start of the current filter run (log start, or after a time gap)
-        self.counts = {"filter start-up": 0, "end-stop contact": 0, "missing samples": 0, "time gap": 0}
-        self.restarted = False  # the current warm-up follows a time gap
+        self._clock = np.array([np.nan, 0.0])  # start of the current filter run (log start, or after a gap); restarted
+        self._counts = np.zeros(len(COUNT_KEYS), dtype=np.int64)
+
+    @property
+    def t_start(self) -> float | None:
+        return None if np.isnan(self._clock[0]) else float(self._clock[0])
+
+    @property
+    def restarted(self) -> bool:
+        """The current warm-up follows a time gap."""
+        return bool(self._clock[1] > 0.5)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {k: int(v) for k, v in zip(COUNT_KEYS, self._counts)}
 
     def restart(self, t0: float, after_gap: bool) -> None:
-        self.t_start, self.restarted = t0, after_gap
+        self._clock[0], self._clock[1] = t0, 1.0 if after_gap else 0.0
 
     def push(self, t: np.ndarray, x: np.ndarray | None, Y: np.ndarray) -> np.ndarray:
-        warm = t - self.t_start < WARMUP_S
-        mask = warm.copy()
-        self.counts["time gap" if self.restarted else "filter start-up"] += int(warm.sum())
-        if x is not None:
-            if self.restarted and not warm.all():
-                self.restarted = False
-            _, held = _contact_causal(np.ascontiguousarray(x, dtype=np.float64), self.stroke, self.dt, self.hold, self._state)
-            self.counts["end-stop contact"] += int((held & ~mask).sum())
-            mask |= held
-        elif self.restarted and not warm.all():
-            self.restarted = False
-        gap = ~np.isfinite(Y).any(axis=1)
-        self.counts["missing samples"] += int((gap & ~mask).sum())
-        mask |= gap
-        return mask
+        x = np.empty(0) if x is None else np.ascontiguousarray(x, dtype=np.float64)
+        return causal_mask(np.ascontiguousarray(t, dtype=np.float64), x, np.ascontiguousarray(Y, dtype=np.float64),
+                           self.stroke, self.dt, self.hold, self._state, self._clock, self._counts)
 
     def reasons(self, n: int) -> dict[str, float]:
         return {k: v / n for k, v in self.counts.items() if v > 0 and n > 0}
@@ -198,11 +244,15 @@ class CusumStage:
         x = np.ascontiguousarray(x, dtype=np.float64).reshape(len(mask), len(self.names))
         cross, peak, stats = _cusum_block(x, np.ascontiguousarray(mask), K_MEAN, K_VAR, self.g, self.h,
                                           self.last_zero, self.fired, k0, keep)
+        return self.hits(cross), peak, stats
+
+    def hits(self, cross: np.ndarray) -> list[tuple]:
+        """_cusum_block's crossings (m, 3, 2) as [(residual, kind, onset, alarm)], ordered by alarm then onset."""
         hits = []
         for j, i in zip(*np.nonzero(cross[:, :, 1] >= 0)):
             hits.append((self.names[j], KINDS[i], int(cross[j, i, 0]), int(cross[j, i, 1])))
         hits.sort(key=lambda d: (d[3], d[2]))
-        return hits, peak, stats
+        return hits
 
     def rearm(self, k: int, latched: np.ndarray | None = None) -> None:
         """Restart every statistic at zero from sample k on; ``latched`` (m, 3) ones never alarm
@@ -212,31 +262,70 @@ class CusumStage:
         self.fired[:] = False if latched is None else latched
 
 
+@njit(cache=True)
+def plausibility_counts(V, present, p_atm, n_fin, n_low, v_max, v_min):
+    """Plausibility.push over V (n, 4) in Plausibility.CHANNELS order (columns not ``present``
+    skipped): finite readings, those below half an atmosphere, the largest and smallest."""
+    half = 0.5 * p_atm
+    for j in range(4):
+        if not present[j]:
+            continue
+        for i in range(V.shape[0]):
+            v = V[i, j]
+            if np.isfinite(v):
+                n_fin[j] += 1
+                if v < half:
+                    n_low[j] += 1
+                if v > v_max[j]:
+                    v_max[j] = v
+                if v < v_min[j]:
+                    v_min[j] = v
+
+
 class Plausibility:
-    """Running counts for pipeline.plausibility_notes: readings no healthy rig gives."""
+    """Running counts for pipeline.plausibility_notes: readings no healthy rig gives.
+
+    Held in arrays (CHANNELS order) that engine.fastpath's compiled step adds to in place;
+    ``n``, ``low``, ``max`` and ``min`` are the dicts of the channels seen."""
 
     CHANNELS = ("pressure_p", "pressure_n", "supply_pressure", "position")
 
     def __init__(self):
-        self.n: dict[str, int] = {}
-        self.low: dict[str, int] = {}
-        self.max: dict[str, float] = {}
-        self.min: dict[str, float] = {}
+        self._seen = np.zeros(4, dtype=np.bool_)
+        self._n = np.zeros(4, dtype=np.int64)
+        self._low = np.zeros(4, dtype=np.int64)
+        self._max = np.full(4, -np.inf)
+        self._min = np.full(4, np.inf)
+
+    def see(self, channels) -> np.ndarray:
+        """Mark the channels a stream has (its counts exist from now on, even at zero); which they are."""
+        present = np.array([ch in channels for ch in self.CHANNELS])
+        self._seen |= present
+        return present
 
     def push(self, signals: dict[str, np.ndarray], p_atm: float) -> None:
-        chans = [ch for ch in self.CHANNELS if ch in signals]
-        if not chans:
+        present = self.see(signals)
+        if not present.any():
             return
-        v = np.column_stack([signals[ch] for ch in chans])
-        fin = np.isfinite(v)
-        n = fin.sum(axis=0)
-        with np.errstate(invalid="ignore"):
-            low = (v < 0.5 * p_atm).sum(axis=0)  # NaN compares False
-        hi = np.where(fin, v, -np.inf).max(axis=0)
-        lo = np.where(fin, v, np.inf).min(axis=0)
-        for j, ch in enumerate(chans):
-            self.n[ch] = self.n.get(ch, 0) + int(n[j])
-            if n[j]:
-                self.low[ch] = self.low.get(ch, 0) + int(low[j])
-                self.max[ch] = max(self.max.get(ch, -np.inf), float(hi[j]))
-                self.min[ch] = min(self.min.get(ch, np.inf), float(lo[j]))
+        n = len(next(signals[ch] for ch, p in zip(self.CHANNELS, present) if p))
+        V = np.full((n, 4), np.nan)
+        for j, ch in enumerate(self.CHANNELS):
+            if present[j]:
+                V[:, j] = signals[ch]
+        plausibility_counts(V, present, p_atm, self._n, self._low, self._max, self._min)
+
+    @property
+    def n(self) -> dict[str, int]:
+        return {ch: int(self._n[j]) for j, ch in enumerate(self.CHANNELS) if self._seen[j]}
+
+    @property
+    def low(self) -> dict[str, int]:
+        return {ch: int(self._low[j]) for j, ch in enumerate(self.CHANNELS) if self._n[j]}
+
+    @property
+    def max(self) -> dict[str, float]:
+        return {ch: float(self._max[j]) for j, ch in enumerate(self.CHANNELS) if self._n[j]}
+
+    @property
+    def min(self) -> dict[str, float]:
+        return {ch: float(self._min[j]) for j, ch in enumerate(self.CHANNELS) if self._n[j]}
