@@ -190,3 +190,43 @@ def test_push_rows_is_push(diagnoser, leak_with_holes):
     res = m.close()
     ev, res_ref, _, _ = _run(diagnoser, leak_with_holes, [1], fast=False)
     assert events + m.closing_events == ev and res.to_json() == res_ref
+
+
+def _session_run(log, fast, sizes):
+    """A stream of several actuators fed ``sizes`` rows at a time (a datagram's frames)."""
+    from pneudiag.stream.frames import parse_frame_option
+    from pneudiag.stream.session import Session
+
+    labels = ["time[s]"] + [f"{a.name}.{ch}" for a in log.actuators.values() for ch in a.signals]
+    layout = parse_frame_option(",".join(labels), {"valve_null_V": log.metadata.get("valve_null_V", "")})
+    rows = np.column_stack([log.time_s] + [v for a in log.actuators.values() for v in a.signals.values()])
+    keep = np.ones(len(rows), bool)
+    keep[3000:3040] = False  # a gap in every actuator
+    rows = rows[keep]
+    rows[4000:4003, 2] = np.nan  # a missing position of the first actuator
+    session = Session({None: RIG}, load_rules(), "test", fast=fast)
+    session.set_layout(layout)
+    events, a, i, small = [], 0, 0, 0
+    while a < len(rows):
+        b = a + sizes[i % len(sizes)]
+        events += session.feed(rows[a:b])
+        a, i, small = b, i + 1, small + (b - a <= 256)
+    results, closing = session.close()
+    return events + closing, [r.to_json() for r in results], session, small
+
+
+def test_a_stream_frame_of_every_actuator_in_one_call():
+    """Session.feed of one frame at a time (one compiled call for all actuators) against the stages."""
+    log, _ = simulate(RIG, SimConfig(profile="track", duration_s=9.0, seed=9, actuators=3,
+                                     faults=(parse_fault("leakage/chamber_p/external:0.085mm^2@6"),)))
+    for sizes in ([1], [1, 2, 1, 300, 1, 5]):
+        ev_slow, res_slow, _, _ = _session_run(log, False, sizes)
+        ev_fast, res_fast, session, small = _session_run(log, True, sizes)
+        assert ev_fast == ev_slow and res_fast == res_slow
+        assert session._frame is not None
+        # armed until the leak's alarm at 6 s of 9 s; isolating and partly latched after it
+        assert min(m._fast.handled for m in session.monitors.values()) > 0.4 * small
+    assert [e["event"] for e in ev_fast].count("gap") == 3
+    alarms = [e for e in ev_fast if e["event"] == "alarm"]
+    assert alarms and all(6.0 <= e["t"] <= 6.6 for e in alarms)
+    assert {(e["class"], e["component"], e["kind"]) for e in alarms} == {("leakage", "chamber_p", "external")}

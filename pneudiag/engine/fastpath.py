@@ -22,6 +22,11 @@ before touching anything, if a sample is out of order or starts a time gap (code
 after the step, if a statistic crossed its threshold (code CROSSED): the Monitor then opens the
 episode from the crossings this step found (Monitor._evaluate), as its own CUSUM call would have.
 The results are the same number for number (tests/test_fastpath.py).
+
+Calling numba costs ~0.1 us per argument, and the step reads ~45 arrays: so the state of a
+monitor (and of all the monitors of a `watch` session: ``Arena``) lives in three flat buffers
+(float64, int64, bool), and the stages' attributes are views into them. ``frame_step`` then
+takes a frame's rows and every monitor's table of offsets in one call of ten arguments.
 """
 
 from __future__ import annotations
@@ -40,30 +45,52 @@ NOT_HANDLED, DONE, CROSSED = -1, 0, 1
 MAX_PUSH = 256  # samples: a longer push (a replay's batch) goes through the stages, which split it into pieces
 # the columns the step reads, in this order (-1: the monitor has no such channel)
 INPUTS = ("valve_cmd", "position", "pressure_p", "pressure_n", "acceleration", "supply_pressure")
-C_NULL, C_HALF, C_PATM, C_STROKE, C_DT, C_HOLD, C_GAP, C_KMEAN, C_KVAR = range(9)
+C_NULL, C_HALF, C_PATM, C_STROKE, C_DT, C_HOLD, C_GAP, C_KMEAN, C_KVAR, C_WHITEN = range(10)
+
+# The slots of one monitor in the arena's buffers, in order; a monitor's row of the table holds
+# each slot's (offset, length), then the dimensions D_*.
+F_SLOTS = ("const", "params", "F", "q", "r", "scale", "mean", "std", "beta", "gamma", "ar", "sd", "lo", "hi", "h",
+           "mstate", "clock", "pl_max", "pl_min", "z", "P", "whist", "ht", "hu", "hY", "hzs", "hsupply", "g", "peak",
+           "times", "xout")
+I_SLOTS = ("cols_used", "mcounts", "pl_n", "pl_low", "wcounts", "hend", "last_zero", "count", "crossout", "handled")
+B_SLOTS = ("used", "active", "hmask", "fired", "maskout")
+(FS_CONST, FS_PARAMS, FS_F, FS_Q, FS_R, FS_SCALE, FS_MEAN, FS_STD, FS_BETA, FS_GAMMA, FS_AR, FS_SD, FS_LO, FS_HI, FS_H,
+ FS_MSTATE, FS_CLOCK, FS_PLMAX, FS_PLMIN, FS_Z, FS_P, FS_WHIST, FS_HT, FS_HU, FS_HY, FS_HZS, FS_HSUPPLY, FS_G, FS_PEAK,
+ FS_TIMES, FS_XOUT) = range(len(F_SLOTS))
+(IS_COLSUSED, IS_MCOUNTS, IS_PLN, IS_PLLOW, IS_WCOUNTS, IS_HEND, IS_LASTZERO, IS_COUNT, IS_CROSSOUT,
+ IS_HANDLED) = range(len(F_SLOTS), len(F_SLOTS) + len(I_SLOTS))
+BS_USED, BS_ACTIVE, BS_HMASK, BS_FIRED, BS_MASKOUT = range(len(F_SLOTS) + len(I_SLOTS),
+                                                          len(F_SLOTS) + len(I_SLOTS) + len(B_SLOTS))
+N_SLOTS = len(F_SLOTS) + len(I_SLOTS) + len(B_SLOTS)
+D_M, D_P, D_CAP, D_NZ, D_MAXN = (2 * N_SLOTS + i for i in range(5))
+ROW = 2 * N_SLOTS + 5
+
+
+@njit(cache=True, inline="always")
+def _slot(buf, row, s):
+    o = row[2 * s]
+    return buf[o: o + row[2 * s + 1]]
 
 
 @njit(cache=True, nogil=True)
-def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale,
-               whiten_on, active, mean, std, beta, gamma, ar, sd, lo, hi, h,
-               mstate, clock, mcounts, pl_n, pl_low, pl_max, pl_min,
-               z, P, whist, wcounts,
-               ht, hu, hY, hmask, hzs, hsupply, hend,
-               g, last_zero, fired, peak, k0, t_prev):
+def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, active, mean, std, beta, gamma, ar, sd, lo, hi,
+               h, mstate, clock, mcounts, pl_n, pl_low, pl_max, pl_min, z, P, whist, wcounts, ht, hu, hY, hmask, hzs,
+               hsupply, hend, g, last_zero, fired, peak, times, count, xout, maskout, crossout):
     """One armed push of samples t (n,) with readings R[:, cols[c]] (SI) for each of INPUTS.
 
-    Returns (code, x (n, m) the normalised residuals, mask (n,), the CUSUMs' crossings (m, 3, 2)).
-    NOT_HANDLED leaves every state array as it was."""
+    times (3,): the monitor's last accepted, last processed and end times; count (1,): its
+    samples. Returns the code; the normalised residuals, the mask and the CUSUMs' crossings
+    (m, 3, 2) are left in xout, maskout and crossout (read after CROSSED). NOT_HANDLED leaves
+    every state array as it was."""
     n = t.shape[0]
     m = cols_used.shape[0]
-    empty_x = np.empty((0, m))
-    empty_mask = np.empty(0, dtype=np.bool_)
-    empty_cross = np.empty((0, 3, 2), dtype=np.int64)
     # Monitor.push / _process: in order (NaN compares False) and no interval longer than GAP_FACTOR dt
-    prev = t_prev
+    prev = times[1]
+    if n == 0 or n > xout.shape[0] or not (times[0] == prev):
+        return NOT_HANDLED
     for i in range(n):
         if not (t[i] > prev) or t[i] - prev > const[C_GAP]:
-            return NOT_HANDLED, empty_x, empty_mask, empty_cross
+            return NOT_HANDLED
         prev = t[i]
     # engine_arrays: the commanded opening and the sensors, NaN where absent
     u = np.empty(n)
@@ -102,7 +129,7 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale,
     z[:] = z1
     P[:, :] = P1
     # ResidualStage.finish
-    if whiten_on:
+    if const[C_WHITEN] > 0.5:
         x = normalise_whiten(innov, svar, cols_used, mean, std, zs, u, params, F, const[C_STROKE], mask, active, beta,
                              gamma, ar, sd, lo, hi, whist, wcounts)
     else:  # Diagnoser.normalise: the same operations in the same order
@@ -126,63 +153,126 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale,
         if hsupply.shape[0] > 0:
             hsupply[k] = supply[i]
     hend[0] = e + n
+    # Monitor._finish_piece's counters
+    k0 = count[0]
+    count[0] = k0 + n
+    times[0] = times[1] = times[2] = t[n - 1]
     # Monitor._cusum, armed: the CUSUMs from their state, first crossings since the re-arm
     cross, pk, _ = _cusum_block(x, mask, const[C_KMEAN], const[C_KVAR], g, h, last_zero, fired, k0, False)
     crossed = False
-    for j in range(cross.shape[0]):
+    for j in range(m):
         for i in range(3):
             a, b = peak[j, i], pk[j, i]
             peak[j, i] = np.nan if (math.isnan(a) or math.isnan(b)) else max(a, b)  # np.maximum
+            for q2 in range(2):
+                crossout[j, i, q2] = cross[j, i, q2]
             if cross[j, i, 1] >= 0:
                 crossed = True
-    return (CROSSED if crossed else DONE), x, mask, cross
+    for i in range(n):
+        maskout[i] = mask[i]
+        for j in range(m):
+            xout[i, j] = x[i, j]
+    return CROSSED if crossed else DONE
+
+
+@njit(cache=True, nogil=True)
+def _monitor_step(t, R, cols, Fb, Ib, Bb, row):
+    """armed_step on the views of one monitor's slots (its row of the arena's table)."""
+    m, p, cap, nz, maxn = row[D_M], row[D_P], row[D_CAP], row[D_NZ], row[D_MAXN]
+    code = armed_step(
+        t, R, cols, _slot(Fb, row, FS_CONST), _slot(Bb, row, BS_USED), _slot(Ib, row, IS_COLSUSED),
+        _slot(Fb, row, FS_PARAMS), _slot(Fb, row, FS_F), _slot(Fb, row, FS_Q), _slot(Fb, row, FS_R),
+        _slot(Fb, row, FS_SCALE), _slot(Bb, row, BS_ACTIVE), _slot(Fb, row, FS_MEAN), _slot(Fb, row, FS_STD),
+        _slot(Fb, row, FS_BETA).reshape((m, -1)), _slot(Fb, row, FS_GAMMA).reshape((m, -1)),
+        _slot(Fb, row, FS_AR).reshape((m, p)), _slot(Fb, row, FS_SD), _slot(Fb, row, FS_LO), _slot(Fb, row, FS_HI),
+        _slot(Fb, row, FS_H).reshape((m, 3)), _slot(Fb, row, FS_MSTATE), _slot(Fb, row, FS_CLOCK),
+        _slot(Ib, row, IS_MCOUNTS), _slot(Ib, row, IS_PLN), _slot(Ib, row, IS_PLLOW), _slot(Fb, row, FS_PLMAX),
+        _slot(Fb, row, FS_PLMIN), _slot(Fb, row, FS_Z), _slot(Fb, row, FS_P).reshape((nz, nz)),
+        _slot(Fb, row, FS_WHIST).reshape((m, p)), _slot(Ib, row, IS_WCOUNTS), _slot(Fb, row, FS_HT),
+        _slot(Fb, row, FS_HU), _slot(Fb, row, FS_HY).reshape((cap, 4)), _slot(Bb, row, BS_HMASK),
+        _slot(Fb, row, FS_HZS).reshape((cap, nz)), _slot(Fb, row, FS_HSUPPLY), _slot(Ib, row, IS_HEND),
+        _slot(Fb, row, FS_G).reshape((m, 3)), _slot(Ib, row, IS_LASTZERO).reshape((m, 3)),
+        _slot(Bb, row, BS_FIRED).reshape((m, 3)), _slot(Fb, row, FS_PEAK).reshape((m, 3)), _slot(Fb, row, FS_TIMES),
+        _slot(Ib, row, IS_COUNT), _slot(Fb, row, FS_XOUT).reshape((maxn, m)), _slot(Bb, row, BS_MASKOUT),
+        _slot(Ib, row, IS_CROSSOUT).reshape((m, 3, 2)))
+    if code != NOT_HANDLED:
+        _slot(Ib, row, IS_HANDLED)[0] += 1
+    return code
+
+
+@njit(cache=True, nogil=True)
+def frame_step(t, R, cols, Fb, Ib, Bb, table, go, codes):
+    """One frame (rows R (n, width) in SI, times t) for every monitor i with go[i]: its columns
+    cols[i] (6,), its slots table[i]; codes[i] its outcome (NOT_HANDLED where not run)."""
+    for i in range(table.shape[0]):
+        codes[i] = _monitor_step(t, R, cols[i], Fb, Ib, Bb, table[i]) if go[i] else NOT_HANDLED
 
 
 class FastPath:
-    """The arrays of one started Monitor that armed_step reads and updates (module docstring)."""
+    """One started Monitor's part of an arena: which of its attributes armed_step reads and
+    updates (module docstring), and the step for one of its pushes."""
 
     def __init__(self, mon):
+        from .monitor import GAP_FACTOR
+
         stage, model, diag = mon.stage, mon.model, mon.diag
         gen, wh, cus, hist, msk, pl = stage.gen, stage.whitener, mon.cusum, mon.hist, mon.masker, mon.plaus
         self.mon = mon
         self.channels = list(mon.signal_channels)
         self.cols = np.array([self.channels.index(ch) if ch in self.channels else -1 for ch in INPUTS], dtype=np.int64)
         self.max_n = min(MAX_PUSH, max(1, mon.cap // 4))  # Monitor._process's piece
-        from .monitor import GAP_FACTOR
-
-        const = np.zeros(9)
+        const = np.zeros(10)
         const[C_NULL], const[C_HALF], const[C_PATM], const[C_STROKE] = mon.null, model.half_range_v, model.p_atm, model.stroke
         const[C_DT], const[C_HOLD], const[C_GAP] = mon.dt, msk.hold, GAP_FACTOR * mon.dt
-        const[C_KMEAN], const[C_KVAR] = K_MEAN, K_VAR
+        const[C_KMEAN], const[C_KVAR], const[C_WHITEN] = K_MEAN, K_VAR, 1.0 if wh.any else 0.0
         mean, std = diag.norm_arrays(gen)
-        supply = hist.supply if hist.supply is not None else np.empty(0)
-        self._head = (const, gen.used, np.flatnonzero(gen.used), model.params, gen.F, gen.q, gen.r, gen.scale,
-                      wh.any, np.array(wh.active, dtype=np.bool_), np.ascontiguousarray(mean, dtype=float),
-                      np.ascontiguousarray(std, dtype=float), wh.beta, wh.gamma, wh.ar, wh.sd, wh.lo, wh.hi, cus.h,
-                      msk._state, msk._clock, msk._counts, pl._n, pl._low, pl._max, pl._min)
-        self._wh = wh
-        self._hist = (hist.t, hist.u, hist.Y, hist.mask, hist.zs, supply, hist._end)
-        self._cus = (cus.g, cus.last_zero, cus.fired, mon._peak)
-        self._stage = stage
-        self.handled = 0  # pushes this step decided (a count for tests and benchmarks)
+        m, p = len(mon.names), wh.ar.shape[1]
+        self.dims = (m, p, hist.cap, len(stage.z), self.max_n)
+        # (slot, the object and attribute it comes from and goes back to as a view, or a constant)
+        self.f = {"const": const, "params": model.params, "F": gen.F, "q": gen.q, "r": gen.r, "scale": gen.scale,
+                  "mean": mean, "std": std, "beta": wh.beta, "gamma": wh.gamma, "ar": wh.ar, "sd": wh.sd, "lo": wh.lo,
+                  "hi": wh.hi, "h": cus.h, "mstate": (msk, "_state"), "clock": (msk, "_clock"), "pl_max": (pl, "_max"),
+                  "pl_min": (pl, "_min"), "z": (stage, "_z"), "P": (stage, "_P"), "whist": (wh, "hist"),
+                  "ht": (hist, "t"), "hu": (hist, "u"), "hY": (hist, "Y"), "hzs": (hist, "zs"),
+                  "hsupply": (hist, "supply") if hist.supply is not None else np.empty(0), "g": (cus, "g"),
+                  "peak": (mon, "_peak"), "times": (mon, "_times"), "xout": np.zeros((self.max_n, m))}
+        self.i = {"cols_used": np.flatnonzero(gen.used), "mcounts": (msk, "_counts"), "pl_n": (pl, "_n"),
+                  "pl_low": (pl, "_low"), "wcounts": (wh, "counts"), "hend": (hist, "_end"),
+                  "last_zero": (cus, "last_zero"), "count": (mon, "_count"), "crossout": np.zeros((m, 3, 2), np.int64),
+                  "handled": np.zeros(1, np.int64)}
+        self.b = {"used": gen.used, "active": np.array(wh.active, dtype=np.bool_), "hmask": (hist, "mask"),
+                  "fired": (cus, "fired"), "maskout": np.zeros(self.max_n, np.bool_)}
+        Arena([self])
+
+    def _bind(self, arena, index: int) -> None:
+        self.arena, self.index = arena, index
+        self._view = {s: arena.view(index, s) for s in ("xout", "maskout", "crossout", "handled")}
+
+    @property
+    def handled(self) -> int:
+        """Pushes this step decided (for tests and benchmarks)."""
+        return int(self._view["handled"][0])
+
+    def after(self, code: int, t, supply) -> list[dict] | None:
+        """What the Monitor does after armed_step returned ``code`` for samples t."""
+        if code == NOT_HANDLED:
+            return None
+        mon = self.mon
+        if mon.supply_drop is not None:
+            mon.supply_drop.push(t, np.ascontiguousarray(supply, dtype=float))
+        if code == DONE:
+            return []
+        n = len(t)
+        x = self._view["xout"].reshape(self.max_n, -1)[:n].copy()
+        mask = self._view["maskout"][:n].copy()
+        cross = self._view["crossout"].reshape(-1, 3, 2).copy()
+        return mon._evaluate(x, mask, mon.n - n, armed=mon.cusum.hits(cross))
 
     def rows(self, t: np.ndarray, R: np.ndarray, cols: np.ndarray):
         """armed_step on rows R whose column cols[c] holds INPUTS[c] (-1: none); None if not handled."""
-        mon, st = self.mon, self._stage
-        code, x, mask, cross = armed_step(t, R, cols, *self._head, st.z, st.P, self._wh.hist, self._wh.counts,
-                                          *self._hist, *self._cus, mon.n, mon.last_processed_t)
-        if code == NOT_HANDLED:
-            return None
-        self.handled += 1
-        k0 = mon.n
-        n = len(t)
-        mon.t_last = mon.last_processed_t = mon.t_end = float(t[-1])
-        mon.n = k0 + n
-        if mon.supply_drop is not None:
-            mon.supply_drop.push(t, np.ascontiguousarray(R[:, cols[5]], dtype=float))
-        if code == DONE:
-            return []
-        return mon._evaluate(x, mask, k0, armed=mon.cusum.hits(cross))
+        a = self.arena
+        code = _monitor_step(t, R, cols, a.Fb, a.Ib, a.Bb, a.table[self.index])
+        return self.after(code, t, R[:, cols[5]] if cols[5] >= 0 else None)
 
     def push(self, t, signals: dict):
         """armed_step on Monitor.push's arguments; None if not handled (nothing changed then)."""
@@ -195,3 +285,50 @@ class FastPath:
             v = signals.get(ch)
             R[:, j] = np.nan if v is None else v  # a channel missing from a chunk reads NaN there
         return self.rows(t, R, self.cols)
+
+
+class Arena:
+    """The flat buffers holding the state of some monitors (each a FastPath): every state array
+    is copied in and its owner's attribute rebound to the view (the stages only ever update
+    their arrays in place, so they and armed_step then work on the same numbers)."""
+
+    def __init__(self, paths: list[FastPath]):
+        self.paths = paths
+        rows, sizes = [], [0, 0, 0]
+        for fp in paths:
+            row = np.zeros(ROW, dtype=np.int64)
+            for k, (slots, items) in enumerate(((F_SLOTS, fp.f), (I_SLOTS, fp.i), (B_SLOTS, fp.b))):
+                base = {0: 0, 1: len(F_SLOTS), 2: len(F_SLOTS) + len(I_SLOTS)}[k]
+                for j, name in enumerate(slots):
+                    arr = self._array(items[name])
+                    row[2 * (base + j)], row[2 * (base + j) + 1] = sizes[k], arr.size
+                    sizes[k] += arr.size
+            row[D_M:] = fp.dims
+            rows.append(row)
+        self.table = np.array(rows, dtype=np.int64).reshape(len(paths), ROW)
+        self.Fb, self.Ib, self.Bb = np.zeros(sizes[0]), np.zeros(sizes[1], np.int64), np.zeros(sizes[2], np.bool_)
+        self._base = (0, len(F_SLOTS), len(F_SLOTS) + len(I_SLOTS))
+        for index, fp in enumerate(paths):
+            for k, (slots, items) in enumerate(((F_SLOTS, fp.f), (I_SLOTS, fp.i), (B_SLOTS, fp.b))):
+                for name in slots:
+                    item = items[name]
+                    arr = self._array(item)
+                    view = self.view(index, name).reshape(arr.shape)
+                    view[...] = arr
+                    if isinstance(item, tuple):
+                        setattr(item[0], item[1], view)
+                    else:
+                        items[name] = view
+            fp._bind(self, index)
+
+    @staticmethod
+    def _array(item) -> np.ndarray:
+        return getattr(item[0], item[1]) if isinstance(item, tuple) else np.asarray(item)
+
+    def view(self, index: int, name: str) -> np.ndarray:
+        for k, (slots, buf) in enumerate(((F_SLOTS, self.Fb), (I_SLOTS, self.Ib), (B_SLOTS, self.Bb))):
+            if name in slots:
+                s = self._base[k] + slots.index(name)
+                o, n = self.table[index, 2 * s], self.table[index, 2 * s + 1]
+                return buf[o: o + n]
+        raise KeyError(name)

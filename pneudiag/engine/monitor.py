@@ -132,9 +132,11 @@ class Monitor:
         self._pending: list[tuple[np.ndarray, dict]] = []  # held until WARMUP_S has arrived
         self.started = False
         self.dt = float("nan")
-        self.n = 0  # samples accepted and processed
+        # n: samples accepted and processed; the times of the last accepted sample, of the last
+        # processed one, and of the end: arrays, which engine.fastpath's compiled step updates
+        self._count = np.zeros(1, dtype=np.int64)
+        self._times = np.array([-np.inf, np.nan, np.nan])
         self.t_first: float | None = None
-        self.t_last = -np.inf
         self.out_of_order = 0
         self.gaps: list[tuple[float, float]] = []  # the first MAX_GAPS_KEPT
         self.n_gaps = 0
@@ -161,6 +163,38 @@ class Monitor:
         # (kept per piece by the stages) nor pipelined (analyze's whole-log pushes gain nothing).
         self.fast = fast and not keep_traces and not pipelined
         self._fast = None
+
+    @property
+    def n(self) -> int:
+        return int(self._count[0])
+
+    @n.setter
+    def n(self, value: int) -> None:
+        self._count[0] = value
+
+    @property
+    def t_last(self) -> float:
+        return float(self._times[0])
+
+    @t_last.setter
+    def t_last(self, value: float) -> None:
+        self._times[0] = value
+
+    @property
+    def last_processed_t(self) -> float:
+        return float(self._times[1])
+
+    @last_processed_t.setter
+    def last_processed_t(self, value: float) -> None:
+        self._times[1] = value
+
+    @property
+    def t_end(self) -> float:
+        return float(self._times[2])
+
+    @t_end.setter
+    def t_end(self, value: float) -> None:
+        self._times[2] = value
 
     # -- input ------------------------------------------------------------------------------
     def push(self, t, signals: dict) -> list[dict]:
@@ -526,5 +560,13 @@ def warm_up(diagnoser) -> None:
            "pressure_p": np.full(n, p[0]), "pressure_n": np.full(n, p[1]), "acceleration": np.zeros(n)}
     m = Monitor(diagnoser, "warm-up", list(sig))
     m.push(t[:10], {k: v[:10] for k, v in sig.items()})
-    m.push(t[10:], {k: v[10:] for k, v in sig.items()})
+    m.push(t[10:-2], {k: v[10:-2] for k, v in sig.items()})
+    m.push(t[-2:-1], {k: v[-2:-1] for k, v in sig.items()})  # the armed step (engine.fastpath)
+    if m._fast is not None:  # and a stream's frame of every actuator (stream.session.FrameFeed)
+        from .fastpath import frame_step
+
+        a = m._fast.arena
+        R = np.column_stack([v[-1:] for v in sig.values()])
+        frame_step(t[-1:].copy(), R, m._fast.cols[None, :].copy(), a.Fb, a.Ib, a.Bb, a.table, np.ones(1, dtype=np.bool_),
+                   np.zeros(1, dtype=np.int64))
     m.close()

@@ -152,8 +152,32 @@ class ResidualStage:
         self.gen = KalmanResidual(diagnoser.model, dt, present, diagnoser.calibration.tuning)
         self.names = self.gen.residual_names
         self.whitener = diagnoser.whitener(self.gen)  # engine.modelerror: the healthy model error taken out
-        self.z: np.ndarray | None = None
-        self.P: np.ndarray | None = None
+        self._z: np.ndarray | None = None
+        self._P: np.ndarray | None = None
+
+    # The filter's state (z, P) is copied into arrays that stay put once allocated, so that
+    # engine.fastpath's compiled step (which holds them) and this stage continue each other.
+    @property
+    def z(self) -> np.ndarray | None:
+        return self._z
+
+    @z.setter
+    def z(self, value) -> None:
+        if self._z is None or self._z.shape != np.shape(value):
+            self._z = np.array(value, dtype=float)
+        else:
+            self._z[...] = value
+
+    @property
+    def P(self) -> np.ndarray | None:
+        return self._P
+
+    @P.setter
+    def P(self, value) -> None:
+        if self._P is None or self._P.shape != np.shape(value):
+            self._P = np.array(value, dtype=float)
+        else:
+            self._P[...] = value
 
     def start(self, block) -> None:
         """(Re)initialise the filter from the first finite readings of ``block``."""

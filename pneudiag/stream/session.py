@@ -35,12 +35,14 @@ class Counters:
 class Session:
     """Turns rows of a stream into events, one Monitor per actuator of the layout."""
 
-    def __init__(self, rigs: dict[str | None, Rig], rules, source: str, keep_traces: bool = False):
+    def __init__(self, rigs: dict[str | None, Rig], rules, source: str, keep_traces: bool = False, fast: bool = True):
         self.rigs, self.rules, self.source = rigs, rules, source
         self.layout: Layout | None = None
         self.monitors: dict[str, Monitor] = {}
         self.count = Counters()
         self.keep_traces = keep_traces
+        self.fast = fast  # engine.fastpath: the armed step compiled, a frame of every actuator in one call
+        self._frame: FrameFeed | None = None
         self._diagnosers: dict[int, Diagnoser] = {}
         for rig in rigs.values():
             if id(rig) not in self._diagnosers:
@@ -78,7 +80,7 @@ class Session:
                 self._diagnosers[key] = Diagnoser(rig, self.rules, keep_traces=self.keep_traces)
             self.monitors[name] = Monitor(self._diagnosers[key], name, channels, file=self.source,
                                           null_v=float(null) if null not in (None, "") else None,
-                                          metadata=layout.metadata, keep_traces=self.keep_traces)
+                                          metadata=layout.metadata, keep_traces=self.keep_traces, fast=self.fast)
 
     def malformed(self, message: str, n: int = 1) -> None:
         self.count.malformed += n
@@ -90,15 +92,28 @@ class Session:
         if not len(rows):
             return []
         self.count.rows += len(rows)
-        t, per = self.layout.split(rows)
-        events = []
-        for name, mon in self.monitors.items():
-            events += mon.push(t, per.get(name, {}))
+        events = self._feed_frame(rows)
+        if events is None:
+            t, per = self.layout.split(rows)
+            events = []
+            for name, mon in self.monitors.items():
+                events += mon.push(t, per.get(name, {}))
         now = time.monotonic()
         if arrivals:
             self.count.lag_s = now - arrivals[0]
             self.count.latencies.extend(now - a for a in arrivals)
         return events
+
+    def _feed_frame(self, rows: np.ndarray) -> list[dict] | None:
+        """A short block of rows (a datagram's frames) for every actuator in one compiled call
+        (FrameFeed), once every monitor has started; None: feed them one by one."""
+        if self._frame is None:
+            if not self.monitors or any(m._fast is None for m in self.monitors.values()):
+                return None
+            self._frame = FrameFeed(self.layout, self.monitors)
+        if len(rows) > self._frame.max_n:
+            return None
+        return self._frame.feed(rows)
 
     def close(self) -> tuple[list[ActuatorResult], list[dict]]:
         results, events = [], []
@@ -122,3 +137,56 @@ class Session:
                 "gaps": sum(m.n_gaps for m in self.monitors.values()),
                 "latency_ms": self.latency_ms(),
                 "results": [r.to_json() for r in results]}
+
+
+class FrameFeed:
+    """Every actuator of a stream fed a block of rows in one call of engine.fastpath.frame_step:
+    the rows converted to SI at once (si = value * scale + offset, units.Unit, per column), the
+    monitors' states in one arena. A monitor the step cannot decide for (not armed, a gap, out of
+    order) gets its columns through Monitor's own path, in the monitors' order as Session.feed."""
+
+    def __init__(self, layout: Layout, monitors: dict[str, Monitor]):
+        from ..engine.fastpath import INPUTS, Arena
+
+        self.monitors = list(monitors.values())
+        self.arena = Arena([m._fast for m in self.monitors])
+        self.max_n = min(m._fast.max_n for m in self.monitors)
+        w = layout.width
+        self.scale, self.offset = np.ones(w), np.zeros(w)
+        for s in [layout.time] + layout.specs:
+            self.scale[s.index], self.offset[s.index] = s.unit.scale, s.unit.offset
+        self.t_col = layout.time.index
+        self.names = []  # per monitor: (channel, column) of its channels
+        cols = []
+        for name, mon in monitors.items():
+            chans = {s.channel: s.index for s in layout.specs if s.actuator == name}
+            self.names.append(list(chans.items()))
+            cols.append([chans.get(ch, -1) for ch in INPUTS])
+        self.cols = np.array(cols, dtype=np.int64).reshape(len(self.monitors), len(INPUTS))
+        self.go = np.zeros(len(self.monitors), dtype=np.bool_)
+        self.codes = np.zeros(len(self.monitors), dtype=np.int64)
+        self.supply = [m.supply_drop is not None for m in self.monitors]
+        self.any_supply = any(self.supply)
+
+    def feed(self, rows: np.ndarray) -> list[dict]:
+        from ..engine.fastpath import DONE, NOT_HANDLED, frame_step
+        from ..engine.monitor import ARMED
+
+        si = rows * self.scale + self.offset
+        t = np.ascontiguousarray(si[:, self.t_col])
+        go = self.go
+        for i, m in enumerate(self.monitors):
+            go[i] = m.state == ARMED
+        a = self.arena
+        frame_step(t, si, self.cols, a.Fb, a.Ib, a.Bb, a.table, go, self.codes)
+        if not self.any_supply and not self.codes.any():  # every monitor decided, nothing crossed
+            return []
+        events = []
+        for i, m in enumerate(self.monitors):
+            code = int(self.codes[i])
+            if code == NOT_HANDLED:
+                events += m._push(t, {ch: si[:, j].copy() for ch, j in self.names[i]})
+            elif code != DONE or self.supply[i]:
+                c = self.cols[i, 5]
+                events += m._fast.after(code, t, si[:, c] if c >= 0 else None)
+        return events
