@@ -10,7 +10,9 @@
    1000 frames/s, received by the udp:// source of `watch` in this process. Reported: the
    CPU time this process used (all its threads) per second of stream, as % of one core,
    and the latency from a datagram's arrival (the source thread's timestamp) to the end of
-   the engine's decision on it: p50 / p99 / max.
+   the engine's decision on it: p50 / p99 / max; and the CPU time of each thread while the
+   sender ran (Linux /proc/self/task: user + system, 10 ms ticks): the source thread
+   (receive, decode, queue), the runner's (drain, split, the engine), the rest.
 """
 
 from __future__ import annotations
@@ -66,6 +68,25 @@ def stdin_replay(seconds: float) -> str:
     return f"stdin replay, one actuator: {n:,} samples in {wall:.2f} s = {n / wall:,.0f} samples/s ({alarms} alarms)"
 
 
+def _thread_cpu() -> dict[int, tuple[float, float]]:
+    """CPU seconds (user, system) of each live thread of this process, by its native id (Linux)."""
+    out: dict[int, tuple[float, float]] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return out
+    for tid in tasks:
+        try:
+            with open(f"/proc/self/task/{tid}/stat") as f:
+                stat = f.read()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        out[int(tid)] = (int(fields[11]) / tick, int(fields[12]) / tick)
+    return out
+
+
 def six_axes(seconds: float) -> str:
     log, _ = simulate(Rig(), SimConfig(profile="track", duration_s=seconds + 1.0, seed=9, actuators=6))
     with tempfile.TemporaryDirectory() as d:
@@ -81,25 +102,38 @@ def six_axes(seconds: float) -> str:
         sink = Sink()
         src = UdpSource(SourceSpec("udp", session.source, "127.0.0.1", port), sink, layout)
         runner = Collecting(session, sink, src, stale_after=60.0, exit_after_idle=1.0)
-        th = threading.Thread(target=runner.run)
+        th = threading.Thread(target=runner.run, name="pneudiag-runner")
         th.start()
         time.sleep(0.5)
         cpu0, wall0 = time.process_time(), time.perf_counter()
+        threads0 = _thread_cpu()
         sender = subprocess.Popen([sys.executable, str(ROOT / "benchmarks" / "send_udp.py"), str(path),
                                    f"127.0.0.1:{port}", "--rate", "1000", "--frames", "1"],
                                   stdout=subprocess.DEVNULL, env=dict(os.environ, PYTHONPATH=str(ROOT)))
         sender.wait()
         wall_send = time.perf_counter() - wall0
+        threads1 = _thread_cpu()
+        src_id, runner_id = src.native_id, th.native_id
         th.join()
         cpu = time.process_time() - cpu0
         wall = time.perf_counter() - wall0
     lat = session.latency_ms()
     n = session.count.rows
     stream_s = n / 1000.0
+    kind = lambda k: "source" if k == src_id else "runner" if k == runner_id else "other"  # noqa: E731
+    split: dict[str, list[float]] = {}
+    for k, (user, system) in threads1.items():
+        u0, s0 = threads0.get(k, (0.0, 0.0))
+        acc = split.setdefault(kind(k), [0.0, 0.0])
+        acc[0] += user - u0
+        acc[1] += system - s0
+    threads = ", ".join(f"{k} {100 * (u + s_) / wall_send:.1f} % (user {100 * u / wall_send:.1f}, system "
+                        f"{100 * s_ / wall_send:.1f})" for k, (u, s_) in sorted(split.items()))
     return (f"six actuators at 1 kHz over UDP: {n:,} frames of {len(labels)} values received "
             f"(dropped {session.count.dropped}, sent over {wall_send:.1f} s); CPU {100 * cpu / stream_s:.1f} % of one core "
             f"per second of stream ({cpu:.1f} s over {wall:.1f} s wall, the sender's start-up and 1 s idle exit included); "
             f"latency arrival -> decision p50 {lat.get('p50')} ms, p99 {lat.get('p99')} ms, max {lat.get('max')} ms; "
+            f"threads while sending, % of one core: {threads}; "
             f"{sum(e['event'] == 'alarm' for e in runner.events)} alarms")
 
 

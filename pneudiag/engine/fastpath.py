@@ -201,11 +201,24 @@ def _monitor_step(t, R, cols, Fb, Ib, Bb, row):
 
 
 @njit(cache=True, nogil=True)
-def frame_step(t, R, cols, Fb, Ib, Bb, table, go, codes):
-    """One frame (rows R (n, width) in SI, times t) for every monitor i with go[i]: its columns
-    cols[i] (6,), its slots table[i]; codes[i] its outcome (NOT_HANDLED where not run)."""
+def frame_step(rows, scale, offset, t_col, cols, Fb, Ib, Bb, table, go, codes):
+    """One frame for every monitor i with go[i]: rows (n, width) in the stream's units, converted
+    to SI as units.Unit.to_si does (si = value * scale + offset, per column; time in column
+    t_col); monitor i reads its columns cols[i] (6,), its slots table[i]; codes[i] its outcome
+    (NOT_HANDLED where not run). Returns how many monitors were not DONE (0: nothing to do after)."""
+    n, w = rows.shape
+    si = np.empty((n, w))
+    t = np.empty(n)
+    for i in range(n):
+        for j in range(w):
+            si[i, j] = rows[i, j] * scale[j] + offset[j]
+        t[i] = si[i, t_col]
+    left = 0
     for i in range(table.shape[0]):
-        codes[i] = _monitor_step(t, R, cols[i], Fb, Ib, Bb, table[i]) if go[i] else NOT_HANDLED
+        codes[i] = _monitor_step(t, si, cols[i], Fb, Ib, Bb, table[i]) if go[i] else NOT_HANDLED
+        if codes[i] != DONE:
+            left += 1
+    return left
 
 
 class FastPath:

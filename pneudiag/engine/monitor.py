@@ -563,10 +563,14 @@ def warm_up(diagnoser) -> None:
     m.push(t[10:-2], {k: v[10:-2] for k, v in sig.items()})
     m.push(t[-2:-1], {k: v[-2:-1] for k, v in sig.items()})  # the armed step (engine.fastpath)
     if m._fast is not None:  # and a stream's frame of every actuator (stream.session.FrameFeed)
-        from .fastpath import frame_step
+        from .fastpath import INPUTS, frame_step
 
         a = m._fast.arena
-        R = np.column_stack([v[-1:] for v in sig.values()])
-        frame_step(t[-1:].copy(), R, m._fast.cols[None, :].copy(), a.Fb, a.Ib, a.Bb, a.table, np.ones(1, dtype=np.bool_),
-                   np.zeros(1, dtype=np.int64))
+        rows = np.column_stack([t[-1:]] + [v[-1:] for v in sig.values()])
+        cols = np.array([[1 + m._fast.channels.index(ch) if ch in m._fast.channels else -1 for ch in INPUTS]])
+        ro = rows.copy()
+        ro.flags.writeable = False  # a datagram's frames: numpy.frombuffer's read-only rows
+        for r in (rows, ro):
+            frame_step(r, np.ones(rows.shape[1]), np.zeros(rows.shape[1]), 0, cols, a.Fb, a.Ib, a.Bb, a.table,
+                       np.zeros(1, dtype=np.bool_), np.zeros(1, dtype=np.int64))
     m.close()

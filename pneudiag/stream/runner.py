@@ -73,7 +73,7 @@ class Runner:
                 items = [q.get(timeout=0.1)]
             except queue.Empty:
                 items = []
-            while items and len(items) < self.DRAIN:
+            while items and len(items) < self.DRAIN and q.qsize():  # (an empty queue's get_nowait raises: slower)
                 try:
                     items.append(q.get_nowait())
                 except queue.Empty:

@@ -10,7 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..engine.monitor import Monitor
+from ..engine.fastpath import DONE, INPUTS, NOT_HANDLED, Arena, frame_step
+from ..engine.monitor import ARMED, Monitor
 from ..engine.pipeline import Diagnoser
 from ..engine.result import ActuatorResult
 from ..model.params import Rig
@@ -112,6 +113,7 @@ class Session:
                 return None
             self._frame = FrameFeed(self.layout, self.monitors)
         if len(rows) > self._frame.max_n:
+            self._frame.dirty = True
             return None
         return self._frame.feed(rows)
 
@@ -146,8 +148,6 @@ class FrameFeed:
     order) gets its columns through Monitor's own path, in the monitors' order as Session.feed."""
 
     def __init__(self, layout: Layout, monitors: dict[str, Monitor]):
-        from ..engine.fastpath import INPUTS, Arena
-
         self.monitors = list(monitors.values())
         self.arena = Arena([m._fast for m in self.monitors])
         self.max_n = min(m._fast.max_n for m in self.monitors)
@@ -163,24 +163,24 @@ class FrameFeed:
             self.names.append(list(chans.items()))
             cols.append([chans.get(ch, -1) for ch in INPUTS])
         self.cols = np.array(cols, dtype=np.int64).reshape(len(self.monitors), len(INPUTS))
-        self.go = np.zeros(len(self.monitors), dtype=np.bool_)
+        self.go = np.zeros(len(self.monitors), dtype=np.bool_)  # armed: the compiled step may run
+        self.dirty = True  # go must be read again from the monitors' states
         self.codes = np.zeros(len(self.monitors), dtype=np.int64)
         self.supply = [m.supply_drop is not None for m in self.monitors]
         self.any_supply = any(self.supply)
 
     def feed(self, rows: np.ndarray) -> list[dict]:
-        from ..engine.fastpath import DONE, NOT_HANDLED, frame_step
-        from ..engine.monitor import ARMED
-
+        go = self.go
+        if self.dirty:  # a monitor's state changes only on the stages' path
+            for i, m in enumerate(self.monitors):
+                go[i] = m.state == ARMED
+            self.dirty = False
+        a = self.arena
+        if not frame_step(rows, self.scale, self.offset, self.t_col, self.cols, a.Fb, a.Ib, a.Bb, a.table, go, self.codes) \
+                and not self.any_supply:
+            return []  # every monitor decided, nothing crossed
         si = rows * self.scale + self.offset
         t = np.ascontiguousarray(si[:, self.t_col])
-        go = self.go
-        for i, m in enumerate(self.monitors):
-            go[i] = m.state == ARMED
-        a = self.arena
-        frame_step(t, si, self.cols, a.Fb, a.Ib, a.Bb, a.table, go, self.codes)
-        if not self.any_supply and not self.codes.any():  # every monitor decided, nothing crossed
-            return []
         events = []
         for i, m in enumerate(self.monitors):
             code = int(self.codes[i])
@@ -189,4 +189,6 @@ class FrameFeed:
             elif code != DONE or self.supply[i]:
                 c = self.cols[i, 5]
                 events += m._fast.after(code, t, si[:, c] if c >= 0 else None)
+            if code != DONE:
+                self.dirty = True
         return events

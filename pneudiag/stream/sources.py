@@ -35,23 +35,25 @@ QUEUE_ITEMS = 20_000  # items (lines-batches, datagrams) waiting for the engine 
 
 
 class Sink:
-    """A bounded queue between a source thread and the engine; what does not fit is counted as dropped."""
+    """A bounded queue between a source thread and the engine; rows that do not fit are counted as dropped.
+
+    A queue.SimpleQueue (compiled, no Python-level condition variables: a datagram a millisecond
+    costs each side a few microseconds less than queue.Queue), bounded here: rows arriving while
+    ``maxsize`` items wait are dropped; headers, messages and the end are never dropped."""
 
     def __init__(self, maxsize: int = QUEUE_ITEMS):
-        self.q: queue.Queue = queue.Queue(maxsize)
+        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self.maxsize = maxsize
         self.dropped = 0
         self._lock = threading.Lock()
 
     def put(self, kind: str, payload=None, n: int = 0) -> None:
         item = (kind, payload, time.monotonic())
-        if kind in ("rows",):
-            try:
-                self.q.put_nowait(item)
-            except queue.Full:
-                with self._lock:
-                    self.dropped += n
+        if kind == "rows" and self.q.qsize() >= self.maxsize:
+            with self._lock:
+                self.dropped += n
             return
-        self.q.put(item)  # headers, messages and the end are never dropped
+        self.q.put(item)
 
     def rows(self, rows: np.ndarray) -> None:
         if len(rows):
