@@ -13,6 +13,8 @@
    the engine's decision on it: p50 / p99 / max; and the CPU time of each thread while the
    sender ran (Linux /proc/self/task: user + system, 10 ms ticks): the source thread
    (receive, decode, queue), the runner's (drain, split, the engine), the rest.
+   ``--no-engine``: the same with Session.feed only counting the rows and the latency (no
+   engine at all): what the source thread, the queue and the runner loop cost by themselves.
 """
 
 from __future__ import annotations
@@ -87,6 +89,16 @@ def _thread_cpu() -> dict[int, tuple[float, float]]:
     return out
 
 
+def _count_only(self, rows, arrivals=None):
+    """Session.feed without the engine (--no-engine): counts and latencies only."""
+    self.count.rows += len(rows)
+    now = time.monotonic()
+    if arrivals:
+        self.count.lag_s = now - arrivals[0]
+        self.count.latencies.extend(now - a for a in arrivals)
+    return []
+
+
 def six_axes(seconds: float) -> str:
     log, _ = simulate(Rig(), SimConfig(profile="track", duration_s=seconds + 1.0, seed=9, actuators=6))
     with tempfile.TemporaryDirectory() as d:
@@ -141,9 +153,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="length of the six-axis stream")
     ap.add_argument("--replay-seconds", type=float, default=60.0, help="length of the log replayed on stdin")
+    ap.add_argument("--no-engine", action="store_true", help="the six-axis stream only, Session.feed only counting")
     a = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    print(stdin_replay(a.replay_seconds), flush=True)
+    if a.no_engine:
+        Session.feed = _count_only
+    else:
+        print(stdin_replay(a.replay_seconds), flush=True)
     print(six_axes(a.seconds), flush=True)
 
 

@@ -61,6 +61,7 @@ B_SLOTS = ("used", "active", "hmask", "fired", "maskout")
  IS_HANDLED) = range(len(F_SLOTS), len(F_SLOTS) + len(I_SLOTS))
 BS_USED, BS_ACTIVE, BS_HMASK, BS_FIRED, BS_MASKOUT = range(len(F_SLOTS) + len(I_SLOTS),
                                                           len(F_SLOTS) + len(I_SLOTS) + len(B_SLOTS))
+RING = ("ht", "hu", "hY", "hzs", "hsupply", "hmask")  # History's rows, (cap, ...)
 N_SLOTS = len(F_SLOTS) + len(I_SLOTS) + len(B_SLOTS)
 D_M, D_P, D_CAP, D_NZ, D_MAXN = (2 * N_SLOTS + i for i in range(5))
 ROW = 2 * N_SLOTS + 5
@@ -255,7 +256,9 @@ class FastPath:
                   "handled": np.zeros(1, np.int64)}
         self.b = {"used": gen.used, "active": np.array(wh.active, dtype=np.bool_), "hmask": (hist, "mask"),
                   "fired": (cus, "fired"), "maskout": np.zeros(self.max_n, np.bool_)}
-        Arena([self])
+        # The arena is made at the first push (a session makes one for all its monitors instead:
+        # copying a 60 s ring buffer twice would hold up the frame on which the monitors start).
+        self.arena: Arena | None = None
 
     def _bind(self, arena, index: int) -> None:
         self.arena, self.index = arena, index
@@ -264,7 +267,7 @@ class FastPath:
     @property
     def handled(self) -> int:
         """Pushes this step decided (for tests and benchmarks)."""
-        return int(self._view["handled"][0])
+        return int(self._view["handled"][0]) if self.arena is not None else int(self.i["handled"][0])
 
     def after(self, code: int, t, supply) -> list[dict] | None:
         """What the Monitor does after armed_step returned ``code`` for samples t."""
@@ -283,7 +286,7 @@ class FastPath:
 
     def rows(self, t: np.ndarray, R: np.ndarray, cols: np.ndarray):
         """armed_step on rows R whose column cols[c] holds INPUTS[c] (-1: none); None if not handled."""
-        a = self.arena
+        a = self.arena if self.arena is not None else Arena([self])
         code = _monitor_step(t, R, cols, a.Fb, a.Ib, a.Bb, a.table[self.index])
         return self.after(code, t, R[:, cols[5]] if cols[5] >= 0 else None)
 
@@ -319,7 +322,8 @@ class Arena:
             row[D_M:] = fp.dims
             rows.append(row)
         self.table = np.array(rows, dtype=np.int64).reshape(len(paths), ROW)
-        self.Fb, self.Ib, self.Bb = np.zeros(sizes[0]), np.zeros(sizes[1], np.int64), np.zeros(sizes[2], np.bool_)
+        # every slot is filled below (np.empty: no zeroing of the ring buffers before they are copied in)
+        self.Fb, self.Ib, self.Bb = np.empty(sizes[0]), np.empty(sizes[1], np.int64), np.empty(sizes[2], np.bool_)
         self._base = (0, len(F_SLOTS), len(F_SLOTS) + len(I_SLOTS))
         for index, fp in enumerate(paths):
             for k, (slots, items) in enumerate(((F_SLOTS, fp.f), (I_SLOTS, fp.i), (B_SLOTS, fp.b))):
@@ -327,7 +331,11 @@ class Arena:
                     item = items[name]
                     arr = self._array(item)
                     view = self.view(index, name).reshape(arr.shape)
-                    view[...] = arr
+                    if name in RING:  # only the rows written so far: the ring buffer is read nowhere else
+                        k = min(fp.mon.hist.end, arr.shape[0])
+                        view[:k] = arr[:k]
+                    else:
+                        view[...] = arr
                     if isinstance(item, tuple):
                         setattr(item[0], item[1], view)
                     else:

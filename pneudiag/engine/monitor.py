@@ -563,9 +563,9 @@ def warm_up(diagnoser) -> None:
     m.push(t[10:-2], {k: v[10:-2] for k, v in sig.items()})
     m.push(t[-2:-1], {k: v[-2:-1] for k, v in sig.items()})  # the armed step (engine.fastpath)
     if m._fast is not None:  # and a stream's frame of every actuator (stream.session.FrameFeed)
-        from .fastpath import INPUTS, frame_step
+        from .fastpath import INPUTS, Arena, frame_step
 
-        a = m._fast.arena
+        a = m._fast.arena if m._fast.arena is not None else Arena([m._fast])
         rows = np.column_stack([t[-1:]] + [v[-1:] for v in sig.values()])
         cols = np.array([[1 + m._fast.channels.index(ch) if ch in m._fast.channels else -1 for ch in INPUTS]])
         ro = rows.copy()

@@ -176,6 +176,7 @@ class FrameFeed:
                 go[i] = m.state == ARMED
             self.dirty = False
         a = self.arena
+        rows = np.ascontiguousarray(rows, dtype=np.float64)  # the types warm_up compiled for
         if not frame_step(rows, self.scale, self.offset, self.t_col, self.cols, a.Fb, a.Ib, a.Bb, a.table, go, self.codes) \
                 and not self.any_supply:
             return []  # every monitor decided, nothing crossed
