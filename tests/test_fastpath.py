@@ -153,7 +153,9 @@ def test_absent_channels_read_nan_alike(diagnoser):
     log = _log(RIG, ("leakage/chamber_p/external:0.085mm^2@6",), duration=9.0)
     events, _, _ = _same(diagnoser, _without(log, ("acceleration",)))
     assert _alarms(events) == [("leakage", "chamber_p", "external")] and 6.0 <= events[-1]["t"] <= 6.5
-    events, res, _ = _same(diagnoser, _without(log, ("valve_cmd", "acceleration")), min_share=0.1)
+    # armed 0.5-1.8 s, isolating 1.8-7.8 s (the 6 s window), then latched: the step goes on
+    # without the CUSUMs, as the stages do (armed alone would be a share of 0.15)
+    events, res, _ = _same(diagnoser, _without(log, ("valve_cmd", "acceleration")), min_share=0.2)
     assert [e["event"] for e in events] == ["detection", "mismatch"] and res["status"] == "error"
 
 

@@ -17,7 +17,8 @@ interchangeable at any push):
     History.append          the ring buffer's rows (end + i) mod cap
     Monitor._cusum          stages._cusum_block, the peak ratios since the last snapshot
 
-Whenever it cannot decide alone it says so and the Python path takes over from the same state:
+A latched monitor (every statistic latched, or the model mismatch) runs the same step without
+the CUSUMs, as the stages do. Whenever it cannot decide alone it says so and the Python path takes over from the same state:
 before touching anything, if a sample is out of order or starts a time gap (code NOT_HANDLED);
 after the step, if a statistic crossed its threshold (code CROSSED): the Monitor then opens the
 episode from the crossings this step found (Monitor._evaluate), as its own CUSUM call would have.
@@ -39,9 +40,11 @@ from numba import njit
 from .ekf import ekf_run_inputs
 from .evaluate import K_MEAN, K_VAR
 from .modelerror import normalise_whiten
+from .monitor import ARMED, GAP_FACTOR
 from .stages import _cusum_block, causal_mask, plausibility_counts
 
 NOT_HANDLED, DONE, CROSSED = -1, 0, 1
+GO_NOT, GO_ARMED, GO_LATCHED = 0, 1, 2  # frame_step's go: what each monitor's state lets the step do
 MAX_PUSH = 256  # samples: a longer push (a replay's batch) goes through the stages, which split it into pieces
 # the columns the step reads, in this order (-1: the monitor has no such channel)
 INPUTS = ("valve_cmd", "position", "pressure_p", "pressure_n", "acceleration", "supply_pressure")
@@ -76,8 +79,10 @@ def _slot(buf, row, s):
 @njit(cache=True, nogil=True)
 def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, active, mean, std, beta, gamma, ar, sd, lo, hi,
                h, mstate, clock, mcounts, pl_n, pl_low, pl_max, pl_min, z, P, whist, wcounts, ht, hu, hY, hmask, hzs,
-               hsupply, hend, g, last_zero, fired, peak, times, count, xout, maskout, crossout):
-    """One armed push of samples t (n,) with readings R[:, cols[c]] (SI) for each of INPUTS.
+               hsupply, hend, g, last_zero, fired, peak, times, count, xout, maskout, crossout, judge):
+    """One armed push of samples t (n,) with readings R[:, cols[c]] (SI) for each of INPUTS;
+    with ``judge`` False, a latched monitor's (the filter, mask and ring buffer go on, the
+    CUSUMs are not run: Monitor._evaluate does nothing when latched).
 
     times (3,): the monitor's last accepted, last processed and end times; count (1,): its
     samples. Returns the code; the normalised residuals, the mask and the CUSUMs' crossings
@@ -158,6 +163,8 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
     k0 = count[0]
     count[0] = k0 + n
     times[0] = times[1] = times[2] = t[n - 1]
+    if not judge:
+        return DONE
     # Monitor._cusum, armed: the CUSUMs from their state, first crossings since the re-arm
     cross, pk, _ = _cusum_block(x, mask, const[C_KMEAN], const[C_KVAR], g, h, last_zero, fired, k0, False)
     crossed = False
@@ -177,7 +184,7 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
 
 
 @njit(cache=True, nogil=True)
-def _monitor_step(t, R, cols, Fb, Ib, Bb, row):
+def _monitor_step(t, R, cols, Fb, Ib, Bb, row, judge):
     """armed_step on the views of one monitor's slots (its row of the arena's table)."""
     m, p, cap, nz, maxn = row[D_M], row[D_P], row[D_CAP], row[D_NZ], row[D_MAXN]
     code = armed_step(
@@ -195,7 +202,7 @@ def _monitor_step(t, R, cols, Fb, Ib, Bb, row):
         _slot(Fb, row, FS_G).reshape((m, 3)), _slot(Ib, row, IS_LASTZERO).reshape((m, 3)),
         _slot(Bb, row, BS_FIRED).reshape((m, 3)), _slot(Fb, row, FS_PEAK).reshape((m, 3)), _slot(Fb, row, FS_TIMES),
         _slot(Ib, row, IS_COUNT), _slot(Fb, row, FS_XOUT).reshape((maxn, m)), _slot(Bb, row, BS_MASKOUT),
-        _slot(Ib, row, IS_CROSSOUT).reshape((m, 3, 2)))
+        _slot(Ib, row, IS_CROSSOUT).reshape((m, 3, 2)), judge)
     if code != NOT_HANDLED:
         _slot(Ib, row, IS_HANDLED)[0] += 1
     return code
@@ -203,7 +210,7 @@ def _monitor_step(t, R, cols, Fb, Ib, Bb, row):
 
 @njit(cache=True, nogil=True)
 def frame_step(rows, scale, offset, t_col, cols, Fb, Ib, Bb, table, go, codes):
-    """One frame for every monitor i with go[i]: rows (n, width) in the stream's units, converted
+    """One frame for every monitor i with go[i] (1 armed, 2 latched, 0 not run): rows (n, width) in the stream's units, converted
     to SI as units.Unit.to_si does (si = value * scale + offset, per column; time in column
     t_col); monitor i reads its columns cols[i] (6,), its slots table[i]; codes[i] its outcome
     (NOT_HANDLED where not run). Returns how many monitors were not DONE (0: nothing to do after)."""
@@ -216,7 +223,7 @@ def frame_step(rows, scale, offset, t_col, cols, Fb, Ib, Bb, table, go, codes):
         t[i] = si[i, t_col]
     left = 0
     for i in range(table.shape[0]):
-        codes[i] = _monitor_step(t, si, cols[i], Fb, Ib, Bb, table[i]) if go[i] else NOT_HANDLED
+        codes[i] = _monitor_step(t, si, cols[i], Fb, Ib, Bb, table[i], go[i] == GO_ARMED) if go[i] else NOT_HANDLED
         if codes[i] != DONE:
             left += 1
     return left
@@ -227,8 +234,6 @@ class FastPath:
     updates (module docstring), and the step for one of its pushes."""
 
     def __init__(self, mon):
-        from .monitor import GAP_FACTOR
-
         stage, model, diag = mon.stage, mon.model, mon.diag
         gen, wh, cus, hist, msk, pl = stage.gen, stage.whitener, mon.cusum, mon.hist, mon.masker, mon.plaus
         self.mon = mon
@@ -287,7 +292,7 @@ class FastPath:
     def rows(self, t: np.ndarray, R: np.ndarray, cols: np.ndarray):
         """armed_step on rows R whose column cols[c] holds INPUTS[c] (-1: none); None if not handled."""
         a = self.arena if self.arena is not None else Arena([self])
-        code = _monitor_step(t, R, cols, a.Fb, a.Ib, a.Bb, a.table[self.index])
+        code = _monitor_step(t, R, cols, a.Fb, a.Ib, a.Bb, a.table[self.index], self.mon.state == ARMED)
         return self.after(code, t, R[:, cols[5]] if cols[5] >= 0 else None)
 
     def push(self, t, signals: dict):

@@ -199,7 +199,7 @@ class Monitor:
     # -- input ------------------------------------------------------------------------------
     def push(self, t, signals: dict) -> list[dict]:
         """Samples (t (n,) in s, each channel (n,) in SI); returns the events they raised."""
-        if self._fast is not None and self.state == ARMED:
+        if self._fast is not None and self.state != ISOLATING:  # armed or latched (engine.fastpath)
             events = self._fast.push(t, signals)
             if events is not None:
                 return events
@@ -208,7 +208,7 @@ class Monitor:
     def push_rows(self, t, R: np.ndarray, cols: np.ndarray, names: list[str]) -> list[dict]:
         """``push`` of rows R (n, k) in SI whose columns are the channels ``names``; ``cols`` (6,)
         the column of each of engine.fastpath.INPUTS (-1: none). A stream's frame, without a dict."""
-        if self._fast is not None and self.state == ARMED and 0 < len(t) <= self._fast.max_n:
+        if self._fast is not None and self.state != ISOLATING and 0 < len(t) <= self._fast.max_n:
             events = self._fast.rows(t, R, cols)
             if events is not None:
                 return events
@@ -572,5 +572,5 @@ def warm_up(diagnoser) -> None:
         ro.flags.writeable = False  # a datagram's frames: numpy.frombuffer's read-only rows
         for r in (rows, ro):
             frame_step(r, np.ones(rows.shape[1]), np.zeros(rows.shape[1]), 0, cols, a.Fb, a.Ib, a.Bb, a.table,
-                       np.zeros(1, dtype=np.bool_), np.zeros(1, dtype=np.int64))
+                       np.zeros(1, dtype=np.int8), np.zeros(1, dtype=np.int64))
     m.close()

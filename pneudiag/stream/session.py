@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..engine.fastpath import DONE, INPUTS, NOT_HANDLED, Arena, frame_step
-from ..engine.monitor import ARMED, Monitor
+from ..engine.fastpath import DONE, GO_ARMED, GO_LATCHED, GO_NOT, INPUTS, NOT_HANDLED, Arena, frame_step
+from ..engine.monitor import ARMED, LATCHED, Monitor
 from ..engine.pipeline import Diagnoser
 from ..engine.result import ActuatorResult
 from ..model.params import Rig
@@ -163,7 +163,7 @@ class FrameFeed:
             self.names.append(list(chans.items()))
             cols.append([chans.get(ch, -1) for ch in INPUTS])
         self.cols = np.array(cols, dtype=np.int64).reshape(len(self.monitors), len(INPUTS))
-        self.go = np.zeros(len(self.monitors), dtype=np.bool_)  # armed: the compiled step may run
+        self.go = np.zeros(len(self.monitors), dtype=np.int8)  # what the compiled step may do (fastpath.GO_*)
         self.dirty = True  # go must be read again from the monitors' states
         self.codes = np.zeros(len(self.monitors), dtype=np.int64)
         self.supply = [m.supply_drop is not None for m in self.monitors]
@@ -173,7 +173,7 @@ class FrameFeed:
         go = self.go
         if self.dirty:  # a monitor's state changes only on the stages' path
             for i, m in enumerate(self.monitors):
-                go[i] = m.state == ARMED
+                go[i] = GO_ARMED if m.state == ARMED else GO_LATCHED if m.state == LATCHED else GO_NOT
             self.dirty = False
         a = self.arena
         rows = np.ascontiguousarray(rows, dtype=np.float64)  # the types warm_up compiled for
