@@ -194,14 +194,25 @@ def test_push_rows_is_push(diagnoser, leak_with_holes):
     assert events + m.closing_events == ev and res.to_json() == res_ref
 
 
-def _session_run(log, fast, sizes):
-    """A stream of several actuators fed ``sizes`` rows at a time (a datagram's frames)."""
+UNITS = {"time": "ms", "position": "mm", "pressure_p": "barg", "pressure_n": "kPa", "acceleration": "g", "valve_cmd": "mV"}
+
+
+def _session_run(log, fast, sizes, units=False):
+    """A stream of several actuators fed ``sizes`` rows at a time (a datagram's frames); with
+    ``units``, in the units of UNITS (the frame's conversion to SI: scale and offset)."""
     from pneudiag.stream.frames import parse_frame_option
     from pneudiag.stream.session import Session
+    from pneudiag.units import UNITS as ALL_UNITS, unit_for
 
-    labels = ["time[s]"] + [f"{a.name}.{ch}" for a in log.actuators.values() for ch in a.signals]
+    def unit(ch):
+        return UNITS[ch] if units else ("s" if ch == "time" else None)
+
+    labels = [f"time[{unit('time')}]"] + [f"{a.name}.{ch}" + (f"[{unit(ch)}]" if unit(ch) else "")
+                                          for a in log.actuators.values() for ch in a.signals]
     layout = parse_frame_option(",".join(labels), {"valve_null_V": log.metadata.get("valve_null_V", "")})
-    rows = np.column_stack([log.time_s] + [v for a in log.actuators.values() for v in a.signals.values()])
+    cols = [(log.time_s, "time")] + [(v, ch) for a in log.actuators.values() for ch, v in a.signals.items()]
+    rows = np.column_stack([(ALL_UNITS[unit(ch)] if ch == "time" else unit_for(ch, unit(ch))).from_si(v)
+                            if unit(ch) else v for v, ch in cols])
     keep = np.ones(len(rows), bool)
     keep[3000:3040] = False  # a gap in every actuator
     rows = rows[keep]
@@ -228,6 +239,10 @@ def test_a_stream_frame_of_every_actuator_in_one_call():
         assert session._frame is not None
         # armed until the leak's alarm at 6 s of 9 s; isolating and partly latched after it
         assert min(m._fast.handled for m in session.monitors.values()) > 0.4 * small
+    ev_slow, res_slow, _, _ = _session_run(log, False, [1], units=True)
+    ev_units, res_units, _, _ = _session_run(log, True, [1], units=True)
+    assert ev_units == ev_slow and res_units == res_slow
+    assert [(e["event"], e["actuator"]) for e in ev_units] == [(e["event"], e["actuator"]) for e in ev_fast]
     assert [e["event"] for e in ev_fast].count("gap") == 3
     alarms = [e for e in ev_fast if e["event"] == "alarm"]
     assert alarms and all(6.0 <= e["t"] <= 6.6 for e in alarms)

@@ -18,7 +18,8 @@ interchangeable at any push):
     Monitor._cusum          stages._cusum_block, the peak ratios since the last snapshot
 
 A latched monitor (every statistic latched, or the model mismatch) runs the same step without
-the CUSUMs, as the stages do. Whenever it cannot decide alone it says so and the Python path takes over from the same state:
+the CUSUMs, as the stages do. Whenever it cannot decide alone it says so and the Python path
+takes over from the same state:
 before touching anything, if a sample is out of order or starts a time gap (code NOT_HANDLED);
 after the step, if a statistic crossed its threshold (code CROSSED): the Monitor then opens the
 episode from the crossings this step found (Monitor._evaluate), as its own CUSUM call would have.
@@ -77,8 +78,8 @@ def _slot(buf, row, s):
 
 
 @njit(cache=True, nogil=True)
-def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, active, mean, std, beta, gamma, ar, sd, lo, hi,
-               h, mstate, clock, mcounts, pl_n, pl_low, pl_max, pl_min, z, P, whist, wcounts, ht, hu, hY, hmask, hzs,
+def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, active, mean, std, beta, gamma, ar, sd,
+               lo, hi, h, mstate, clock, mcounts, pl_n, pl_low, pl_max, pl_min, z, P, whist, wcounts, ht, hu, hY, hmask, hzs,
                hsupply, hend, g, last_zero, fired, peak, times, count, xout, maskout, crossout, judge):
     """One armed push of samples t (n,) with readings R[:, cols[c]] (SI) for each of INPUTS;
     with ``judge`` False, a latched monitor's (the filter, mask and ring buffer go on, the
@@ -210,10 +211,11 @@ def _monitor_step(t, R, cols, Fb, Ib, Bb, row, judge):
 
 @njit(cache=True, nogil=True)
 def frame_step(rows, scale, offset, t_col, cols, Fb, Ib, Bb, table, go, codes):
-    """One frame for every monitor i with go[i] (1 armed, 2 latched, 0 not run): rows (n, width) in the stream's units, converted
-    to SI as units.Unit.to_si does (si = value * scale + offset, per column; time in column
-    t_col); monitor i reads its columns cols[i] (6,), its slots table[i]; codes[i] its outcome
-    (NOT_HANDLED where not run). Returns how many monitors were not DONE (0: nothing to do after)."""
+    """One frame for every monitor i with go[i] (GO_ARMED, GO_LATCHED; GO_NOT: not run): rows
+    (n, width) in the stream's units, converted to SI as units.Unit.to_si does (si = value *
+    scale + offset, per column; the time in column t_col); monitor i reads its columns cols[i]
+    (6,), its slots table[i]; codes[i] its outcome (NOT_HANDLED where not run). Returns how many
+    monitors were not DONE (0: nothing to do after)."""
     n, w = rows.shape
     si = np.empty((n, w))
     t = np.empty(n)
@@ -241,7 +243,8 @@ class FastPath:
         self.cols = np.array([self.channels.index(ch) if ch in self.channels else -1 for ch in INPUTS], dtype=np.int64)
         self.max_n = min(MAX_PUSH, max(1, mon.cap // 4))  # Monitor._process's piece
         const = np.zeros(10)
-        const[C_NULL], const[C_HALF], const[C_PATM], const[C_STROKE] = mon.null, model.half_range_v, model.p_atm, model.stroke
+        const[C_NULL], const[C_HALF] = mon.null, model.half_range_v
+        const[C_PATM], const[C_STROKE] = model.p_atm, model.stroke
         const[C_DT], const[C_HOLD], const[C_GAP] = mon.dt, msk.hold, GAP_FACTOR * mon.dt
         const[C_KMEAN], const[C_KVAR], const[C_WHITEN] = K_MEAN, K_VAR, 1.0 if wh.any else 0.0
         mean, std = diag.norm_arrays(gen)

@@ -14,6 +14,11 @@ Time. A sample whose time is not after the last accepted one is dropped and coun
 (out of order). An interval longer than ``GAP_FACTOR`` x dt is a time gap: the filter is
 restarted from the next sample's readings and its start-up masked again; the CUSUMs hold.
 
+Speed. Once started, a push the monitor can decide alone (armed or latched, in order, no time
+gap, at most a few hundred samples: `watch`'s one frame per datagram) runs all the stages in one
+compiled call on their own state (engine.fastpath); anything else goes through the stages below,
+which continue from the same state. Either way the result is the same (tests/test_fastpath.py).
+
 Alarms, the latch and re-arm rule (the same in both modes):
 1. armed: the first statistic to cross its threshold raises a *detection* (event
    ``detection``, at once). Every other statistic crossing within ``NEAR_S`` of it is noted.
@@ -159,8 +164,9 @@ class Monitor:
 
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"pneudiag-filter-{actuator}")
         self._inflight: tuple | None = None
-        # The armed step in one compiled call (engine.fastpath), once started; not with traces
-        # (kept per piece by the stages) nor pipelined (analyze's whole-log pushes gain nothing).
+        # The armed (or latched) step in one compiled call (engine.fastpath), once started; not
+        # with traces (kept per piece by the stages) nor pipelined (analyze's whole-log pushes
+        # gain nothing from it).
         self.fast = fast and not keep_traces and not pipelined
         self._fast = None
 

@@ -177,8 +177,8 @@ class FrameFeed:
             self.dirty = False
         a = self.arena
         rows = np.ascontiguousarray(rows, dtype=np.float64)  # the types warm_up compiled for
-        if not frame_step(rows, self.scale, self.offset, self.t_col, self.cols, a.Fb, a.Ib, a.Bb, a.table, go, self.codes) \
-                and not self.any_supply:
+        left = frame_step(rows, self.scale, self.offset, self.t_col, self.cols, a.Fb, a.Ib, a.Bb, a.table, go, self.codes)
+        if not left and not self.any_supply:
             return []  # every monitor decided, nothing crossed
         si = rows * self.scale + self.offset
         t = np.ascontiguousarray(si[:, self.t_col])
