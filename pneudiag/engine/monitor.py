@@ -14,6 +14,11 @@ Time. A sample whose time is not after the last accepted one is dropped and coun
 (out of order). An interval longer than ``GAP_FACTOR`` x dt is a time gap: the filter is
 restarted from the next sample's readings and its start-up masked again; the CUSUMs hold.
 
+Speed. Once started, a push the monitor can decide alone (armed or latched, in order, no time
+gap, at most a few hundred samples: `watch`'s one frame per datagram) runs all the stages in one
+compiled call on their own state (engine.fastpath); anything else goes through the stages below,
+which continue from the same state. Either way the result is the same (tests/test_fastpath.py).
+
 Alarms, the latch and re-arm rule (the same in both modes):
 1. armed: the first statistic to cross its threshold raises a *detection* (event
    ``detection``, at once). Every other statistic crossing within ``NEAR_S`` of it is noted.
@@ -67,7 +72,16 @@ class History:
         self.Y = np.empty((cap, 4))
         self.mask = np.empty(cap, dtype=bool)
         self.zs = np.empty((cap, nz))
-        self.end = 0  # absolute index one past the newest sample
+        self._end = np.zeros(1, dtype=np.int64)  # an array: engine.fastpath's step appends in place
+
+    @property
+    def end(self) -> int:
+        """Absolute index one past the newest sample."""
+        return int(self._end[0])
+
+    @end.setter
+    def end(self, value: int) -> None:
+        self._end[0] = value
 
     @property
     def oldest(self) -> int:
@@ -103,7 +117,7 @@ class Monitor:
 
     def __init__(self, diagnoser, actuator: str, channels, *, file: str = "<stream>", null_v: float | None = None,
                  metadata: dict | None = None, keep_traces: bool = False, lookback_s: float = LOOKBACK_S,
-                 pipelined: bool = False):
+                 pipelined: bool = False, fast: bool = True):
         from .pipeline import Plausibility
 
         self.diag, self.model = diagnoser, diagnoser.model
@@ -123,9 +137,11 @@ class Monitor:
         self._pending: list[tuple[np.ndarray, dict]] = []  # held until WARMUP_S has arrived
         self.started = False
         self.dt = float("nan")
-        self.n = 0  # samples accepted and processed
+        # n: samples accepted and processed; the times of the last accepted sample, of the last
+        # processed one, and of the end: arrays, which engine.fastpath's compiled step updates
+        self._count = np.zeros(1, dtype=np.int64)
+        self._times = np.array([-np.inf, np.nan, np.nan])
         self.t_first: float | None = None
-        self.t_last = -np.inf
         self.out_of_order = 0
         self.gaps: list[tuple[float, float]] = []  # the first MAX_GAPS_KEPT
         self.n_gaps = 0
@@ -148,10 +164,63 @@ class Monitor:
 
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"pneudiag-filter-{actuator}")
         self._inflight: tuple | None = None
+        # The armed (or latched) step in one compiled call (engine.fastpath), once started; not
+        # with traces (kept per piece by the stages) nor pipelined (analyze's whole-log pushes
+        # gain nothing from it).
+        self.fast = fast and not keep_traces and not pipelined
+        self._fast = None
+
+    @property
+    def n(self) -> int:
+        return int(self._count[0])
+
+    @n.setter
+    def n(self, value: int) -> None:
+        self._count[0] = value
+
+    @property
+    def t_last(self) -> float:
+        return float(self._times[0])
+
+    @t_last.setter
+    def t_last(self, value: float) -> None:
+        self._times[0] = value
+
+    @property
+    def last_processed_t(self) -> float:
+        return float(self._times[1])
+
+    @last_processed_t.setter
+    def last_processed_t(self, value: float) -> None:
+        self._times[1] = value
+
+    @property
+    def t_end(self) -> float:
+        return float(self._times[2])
+
+    @t_end.setter
+    def t_end(self, value: float) -> None:
+        self._times[2] = value
 
     # -- input ------------------------------------------------------------------------------
     def push(self, t, signals: dict) -> list[dict]:
         """Samples (t (n,) in s, each channel (n,) in SI); returns the events they raised."""
+        if self._fast is not None and self.state != ISOLATING:  # armed or latched (engine.fastpath)
+            events = self._fast.push(t, signals)
+            if events is not None:
+                return events
+        return self._push(t, signals)
+
+    def push_rows(self, t, R: np.ndarray, cols: np.ndarray, names: list[str]) -> list[dict]:
+        """``push`` of rows R (n, k) in SI whose columns are the channels ``names``; ``cols`` (6,)
+        the column of each of engine.fastpath.INPUTS (-1: none). A stream's frame, without a dict."""
+        if self._fast is not None and self.state != ISOLATING and 0 < len(t) <= self._fast.max_n:
+            events = self._fast.rows(t, R, cols)
+            if events is not None:
+                return events
+        return self._push(t, {ch: R[:, j] for j, ch in enumerate(names)})
+
+    def _push(self, t, signals: dict) -> list[dict]:
         t = np.asarray(t, dtype=float)
         if not len(t):
             return []
@@ -207,7 +276,12 @@ class Monitor:
         self.last_processed_t = float(t[0]) - self.dt
         self._peak = np.zeros((len(self.names), 3))  # g / h since the last snapshot
         self.latched = np.zeros((len(self.names), 3), dtype=bool)
-        return self._process(t, sig)
+        events = self._process(t, sig)
+        if self.fast:
+            from .fastpath import FastPath
+
+            self._fast = FastPath(self)
+        return events
 
     def _process(self, t, sig) -> list[dict]:
         events = []
@@ -286,14 +360,19 @@ class Monitor:
             self._traces.append([a, None, None, None, None, stats])
         return hits
 
-    def _evaluate(self, x, mask, k0) -> list[dict]:
+    def _evaluate(self, x, mask, k0, armed: list | None = None) -> list[dict]:
+        """The latch rule over a piece. ``armed``: the crossings the armed CUSUMs already found over
+        the whole piece (engine.fastpath ran them, in the ARMED state, from the piece's start)."""
         events = []
         n = len(mask)
         pos = 0
         while pos < n:
             a = k0 + pos
             if self.state == ARMED:
-                hits = self._cusum(x, mask, a, pos, n)
+                if armed is not None:
+                    hits, armed = armed, None
+                else:
+                    hits = self._cusum(x, mask, a, pos, n)
                 if not hits:
                     break
                 first = hits[0]
@@ -487,5 +566,17 @@ def warm_up(diagnoser) -> None:
            "pressure_p": np.full(n, p[0]), "pressure_n": np.full(n, p[1]), "acceleration": np.zeros(n)}
     m = Monitor(diagnoser, "warm-up", list(sig))
     m.push(t[:10], {k: v[:10] for k, v in sig.items()})
-    m.push(t[10:], {k: v[10:] for k, v in sig.items()})
+    m.push(t[10:-2], {k: v[10:-2] for k, v in sig.items()})
+    m.push(t[-2:-1], {k: v[-2:-1] for k, v in sig.items()})  # the armed step (engine.fastpath)
+    if m._fast is not None:  # and a stream's frame of every actuator (stream.session.FrameFeed)
+        from .fastpath import INPUTS, Arena, frame_step
+
+        a = m._fast.arena if m._fast.arena is not None else Arena([m._fast])
+        rows = np.column_stack([t[-1:]] + [v[-1:] for v in sig.values()])
+        cols = np.array([[1 + m._fast.channels.index(ch) if ch in m._fast.channels else -1 for ch in INPUTS]])
+        ro = rows.copy()
+        ro.flags.writeable = False  # a datagram's frames: numpy.frombuffer's read-only rows
+        for r in (rows, ro):
+            frame_step(r, np.ones(rows.shape[1]), np.zeros(rows.shape[1]), 0, cols, a.Fb, a.Ib, a.Bb, a.table,
+                       np.zeros(1, dtype=np.int8), np.zeros(1, dtype=np.int64))
     m.close()
