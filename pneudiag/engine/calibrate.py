@@ -94,8 +94,15 @@ def choose_coulomb_smoothing(rig: Rig, logs: Iterable[tuple[str, ActuatorLog, fl
     return best[1], best[2]
 
 
-FLOW_ERRORS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
-FORCE_ERRORS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
+# The grids stop at 10 % (flow) and 5 % (force). On independent plants the likelihood climbs to
+# the top of any grid (0.5: a few fast transients dominate a Gaussian likelihood), and a relative
+# flow error that large is the size of the faults it then hides: a 30 % valve gain loss, a leak's
+# flow. Held at 0.1 / 0.05 the foreign suite had no false alarm in 1.7 h of healthy logs against 5
+# at 0.5 / 0.1-0.3, 1 early alarm of 120 against 3, class / component right 100 / 96 % against
+# 94 / 91 %, and detected 69 % against 72 % (BENCHMARKS.md, "The ADC step, the CUSUM clip and the
+# tail's shape"). pneudiag's own plants choose 0 / 0, below both caps.
+FLOW_ERRORS = (0.0, 0.05, 0.1)
+FORCE_ERRORS = (0.0, 0.05)
 
 
 def choose_model_error(model, preps, tuning: FilterTuning) -> FilterTuning:
