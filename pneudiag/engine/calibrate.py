@@ -100,7 +100,9 @@ def choose_coulomb_smoothing(rig: Rig, logs: Iterable[tuple[str, ActuatorLog, fl
 # flow. Held at 0.1 / 0.05 the foreign suite had no false alarm in 1.7 h of healthy logs against 5
 # at 0.5 / 0.1-0.3, 1 early alarm of 120 against 3, class / component right 100 / 96 % against
 # 94 / 91 %, and detected 69 % against 72 % (BENCHMARKS.md, "The ADC step, the CUSUM clip and the
-# tail's shape"). pneudiag's own plants choose 0 / 0, below both caps.
+# tail's shape"). With the capped grid (every foreign rig chose the caps): 74 % detected against 72 %,
+# no healthy log alarmed against 1 of 10, 2 early alarms against 3, class / component 99 / 96 %.
+# pneudiag's own plants choose 0 / 0, below both caps (benchmarks/model_error_choice.py).
 FLOW_ERRORS = (0.0, 0.05, 0.1)
 FORCE_ERRORS = (0.0, 0.05)
 
