@@ -77,7 +77,7 @@ def _check_value(section: str, name: str, value, path: str) -> None:
     non_negative = {"dead_volume_p_m3", "dead_volume_n_m3", "viscous_friction_N_s_per_m", "coulomb_friction_N",
                     "null_leak_area_m2", "rod_diameter_m", "position_noise_m", "pressure_noise_Pa",
                     "acceleration_noise_m_per_s2", "position_resolution_m", "pressure_resolution_Pa",
-                    "acceleration_resolution_m_per_s2", "stribeck_friction_N",
+                    "acceleration_resolution_m_per_s2", "acceleration_lag_s", "stribeck_friction_N",
                     "coulomb_pressure_slope_N_per_Pa"}
     if name in SIGNED:
         return

@@ -188,7 +188,9 @@ def test_calibration_on_healthy_logs_gives_unit_scales_and_thresholds():
         log, _ = simulate(rig, SimConfig(profile="track", duration_s=30.0, seed=seed))
         logs.append((f"h{seed}", log.actuator(), None))
     cal, notes = calibrate(logs, rig)
-    assert set(cal.norms) == {"kalman.position", "kalman.pressure_p", "kalman.pressure_n", "kalman.acceleration"}
+    assert set(cal.norms) == {"kalman.position", "kalman.pressure_p", "kalman.pressure_n", "kalman.acceleration",
+                              "kinematic.position"}
+    assert cal.kinematic  # position and acceleration are logged
     for name, n in cal.norms.items():
         assert 0.1 < n.std < 3.0 and abs(n.mean) < 0.5, (name, n)
         assert n.h_up >= 8.0 and n.h_var >= 8.0

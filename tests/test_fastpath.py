@@ -79,7 +79,8 @@ def _run(diagnoser, log, sizes, fast):
     state = {"mask": m.masker.counts, "plaus": plausibility_from(m.plaus, m.model),
              "plaus_n": m.plaus.n, "plaus_max": m.plaus.max, "plaus_min": m.plaus.min,
              "judged": (m.stage.whitener.n_judged, m.stage.whitener.n_outside),
-             "n": m.n, "hist_end": m.hist.end, "out_of_order": m.out_of_order, "gaps": m.n_gaps}
+             "n": m.n, "hist_end": m.hist.end, "out_of_order": m.out_of_order, "gaps": m.n_gaps,
+             "kinematic": None if m.stage.kin is None else (m.stage.kin.st.tolist(), m.stage.kin.P.tolist())}
     return events + m.closing_events, res.to_json(), state, handled / pushes
 
 
@@ -177,6 +178,29 @@ def test_the_model_error_map_path_whitens_alike(mapped):
     assert state["judged"][0] > 0  # the map's pass ran and counted the judged samples
     alarms = [e for e in events if e["event"] == "alarm"]
     assert alarms and alarms[0]["class"] == "leakage" and 8.0 <= alarms[0]["t"] <= 9.0, alarms
+
+
+@pytest.fixture(scope="module")
+def kinematic():
+    """A calibration with the kinematic residual (engine.kinematic), on healthy logs of every profile."""
+    logs = []
+    for i, profile in enumerate(("square", "sine", "track", "track-sine")):
+        log, _ = simulate(RIG, SimConfig(profile=profile, duration_s=15.0, seed=40 + i))
+        logs.append((f"h{i}", log.actuator(), None))
+    cal, _ = calibrate(logs, RIG)
+    assert cal.kinematic and "kinematic.position" in cal.norms
+    return Diagnoser(replace(RIG, calibration=cal.to_dict()), load_rules(), keep_traces=False)
+
+
+def test_the_kinematic_residual_alike(kinematic):
+    """The step runs the kinematic residual too: its alarm on an accelerometer fault, after a gap,
+    missing readings and replayed samples, is the stages', and so is its state."""
+    log = _holes(_log(RIG, ("sensor/acceleration/bias:3m/s^2@7",), duration=11.0, seed=90002))
+    events, res, state = _same(kinematic, log, (1, 1, 5, 1, 2))
+    assert state["kinematic"] is not None and state["kinematic"][0][0] > 0
+    det = [e for e in events if e["event"] == "detection"]
+    assert det and 7.0 <= det[0]["t"] <= 7.2, det
+    assert _alarms(events)[0] == ("sensor", "acceleration", "bias")
 
 
 def test_push_rows_is_push(diagnoser, leak_with_holes):

@@ -23,6 +23,7 @@ from .evaluate import (DEFAULT_FALSE_ALARM_HOURS, K_MEAN, K_VAR, KINDS, ChannelN
                        cusum_run, excursion_peaks)
 from .generator import FilterTuning
 from .kalman import KalmanResidual
+from .kinematic import NAME as KINEMATIC
 from .modelerror import DEFAULT_ORDER, ErrorMap, Whitener, fit_error_map
 from .pipeline import Diagnoser, prepare
 from .rules import load_rules
@@ -94,6 +95,35 @@ def choose_coulomb_smoothing(rig: Rig, logs: Iterable[tuple[str, ActuatorLog, fl
     return best[1], best[2]
 
 
+def choose_acceleration_lag(rig: Rig, logs: Iterable[tuple[str, ActuatorLog, float | None]]) -> tuple[Rig, float | None]:
+    """The rig with the accelerometer lag (sensors.acceleration_lag_s) that makes the kinematic
+    residual of the healthy logs most likely, and that lag; None where no log has both position
+    and acceleration. An accelerometer reports late by its bandwidth (two poles at 300 Hz: 1 ms),
+    and at 1 kHz a millisecond of lag leaves the double integral a position error proportional to
+    the speed: on the independent plants the kinematic residual's lag-one correlation went from
+    0.60 to -0.01 with the lag chosen (engine.kinematic)."""
+    from .kinematic import LAGS_S, KinematicResidual, log_likelihood
+
+    model = ActuatorModel(rig)
+    blocks = []
+    for _, act, null_v in logs:
+        prep = prepare(act, model, null_v)
+        if prep.block.present[0] and prep.block.present[3]:
+            blocks.append(prep)
+    if not blocks:
+        return rig, None
+    best = None
+    for lag in LAGS_S:
+        sensors = replace(rig.sensors, acceleration_lag_s=lag)
+        ll = 0.0
+        for prep in blocks:
+            kin = KinematicResidual(sensors, prep.dt)
+            ll += log_likelihood(kin, kin.push(prep.block.Y[:, 0], prep.block.Y[:, 3], prep.block.mask))
+        if best is None or ll > best[0]:
+            best = (ll, lag)
+    return rig.with_(sensors=replace(rig.sensors, acceleration_lag_s=best[1])), best[1]
+
+
 # The grids stop at 10 % (flow) and 5 % (force). On independent plants the likelihood climbs to
 # the top of any grid (0.5: a few fast transients dominate a Gaussian likelihood), and a relative
 # flow error that large is the size of the faults it then hides: a 30 % valve gain loss, a leak's
@@ -160,27 +190,32 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     preps = [prepare(act, model, null_v) for _, act, null_v in logs]  # once: the tuning does not change them
     if model_error:
         tuning = choose_model_error(model, preps, tuning)
-    base = Calibration(tuning=tuning, false_alarm_hours=false_alarm_hours, source=source)
+    # the kinematic residual (engine.kinematic) is learnt with the others where both readings are logged
+    base = Calibration(tuning=tuning, false_alarm_hours=false_alarm_hours, source=source, kinematic=True)
     diag = Diagnoser(rig, load_rules(), base, keep_traces=False)
-    per_log = []  # (names, raw residuals, prior states, commanded opening, mask)
+    per_log = []  # (filter, residual names, raw residuals, prior states, commanded opening, mask)
     seconds = 0.0
     for (name, _, _), prep in zip(logs, preps):
         if progress:
             progress(name)
-        gen, r, zs, *_ = diag.residuals(prep)  # normalised by the uncalibrated defaults: mean 0, std 1
-        per_log.append((gen, r, zs, prep.block.u_open, prep.block.mask))
+        stage = diag.residual_stage(prep.dt, prep.block.present)
+        stage.start(prep.block)
+        r, zs, _, _ = stage.push(prep.block)  # normalised by the uncalibrated defaults: mean 0, std 1
+        per_log.append((stage.gen, stage.names, r, zs, prep.block.u_open, prep.block.mask))
         seconds += float((~prep.block.mask).sum()) * prep.dt
     if not per_log:
         return base, ["no healthy data to calibrate on"]
     notes = []
-    names = sorted({n for gen, *_ in per_log for n in gen.residual_names})
+    names = sorted({n for _, rnames, *_ in per_log for n in rnames})
     maps: dict[str, ErrorMap] = {}
-    if error_map:
+    if error_map:  # the Kalman residuals' model error; the kinematic residual has no model to be wrong
         feats = [Whitener(diag.model, [None] * len(gen.residual_names), gen.F).features(zs, u)
-                 for gen, r, zs, u, mask in per_log]
+                 for gen, _, r, zs, u, mask in per_log]
         for rname in names:
-            rows = [(r[:, gen.residual_names.index(rname)], f, mask) for (gen, r, zs, u, mask), f in zip(per_log, feats)
+            rows = [(r[:, rnames.index(rname)], f, mask) for (gen, rnames, r, zs, u, mask), f in zip(per_log, feats)
                     if rname in gen.residual_names]
+            if not rows:
+                continue
             emap = fit_error_map([a for a, _, _ in rows], [f[0] for _, f, _ in rows], [f[1] for _, f, _ in rows],
                                  [~m & np.isfinite(a) for a, _, m in rows], ar_order)
             if emap is not None:
@@ -192,17 +227,20 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         if rname in maps:
             norms[rname] = ChannelNorm(error_map=maps[rname])
             continue
-        values = np.concatenate([r[~mask, gen.residual_names.index(rname)] for gen, r, zs, u, mask in per_log
-                                 if rname in gen.residual_names])
+        values = np.concatenate([r[~mask, rnames.index(rname)] for gen, rnames, r, zs, u, mask in per_log
+                                 if rname in rnames])
         values = values[np.isfinite(values)]
         norms[rname] = ChannelNorm(mean=float(np.mean(values)), std=float(np.std(values)) or 1.0)
-    for gen, r, zs, u, mask in per_log:
+    for gen, rnames, r, zs, u, mask in per_log:
         x = np.empty_like(r)
-        for j, rname in enumerate(gen.residual_names):
+        for j, rname in enumerate(rnames):
             n = norms[rname]
             x[:, j] = (r[:, j] - n.mean) / n.std
+        m = len(gen.residual_names)
         w = Whitener(diag.model, [norms[n].error_map for n in gen.residual_names], gen.F)
-        x_logs.append((gen.residual_names, w.push(x, zs, u, mask) if w.any else x, mask))
+        if w.any:
+            x[:, :m] = w.push(np.ascontiguousarray(x[:, :m]), zs, u, mask)
+        x_logs.append((rnames, x, mask))
     hours = seconds / 3600.0
     peaks: dict[tuple[str, str], list[np.ndarray]] = {}
     for rnames, x, mask in x_logs:
@@ -231,7 +269,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         notes.append(f"only {hours * 60:.0f} min of healthy operation: thresholds for one false alarm per "
                      f"{false_alarm_hours:g} h extrapolate {false_alarm_hours / hours:.0f} x beyond what was seen; "
                      f"{MIN_HOURS_WARNING * 60:.0f} min or more of healthy logs, over the profiles the rig runs, make them firmer")
-    cal = Calibration(norms, base.tuning, false_alarm_hours, hours, source)
+    cal = Calibration(norms, base.tuning, false_alarm_hours, hours, source, kinematic=KINEMATIC in norms)
     return cal, notes
 
 
@@ -241,9 +279,13 @@ def commission(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, 
     rig with its calibration, and the notes."""
     logs = list(logs)
     rig, v_eps = choose_coulomb_smoothing(rig, logs, calibrate_kw.get("tuning"))
+    rig, lag = choose_acceleration_lag(rig, logs)
     cal, notes = calibrate(logs, rig, **calibrate_kw)
     t = cal.tuning
     notes.insert(0, f"friction knee (Coulomb smoothing) {v_eps * 1e3:g} mm/s; the model's relative errors, flow "
                     f"{100 * t.flow_error:g} % and force {100 * t.force_error:g} %, chosen on the healthy logs by "
                     "the detection filter's likelihood")
+    if lag is not None:
+        notes.insert(1, f"accelerometer lag {lag * 1e3:g} ms, chosen on the healthy logs by the kinematic residual's "
+                        "likelihood (position against the acceleration integrated twice)")
     return rig.with_(calibration=cal.to_dict()), notes

@@ -24,6 +24,8 @@ class Calibration:
     false_alarm_hours: float = DEFAULT_FALSE_ALARM_HOURS
     healthy_hours: float = 0.0
     source: str = "uncalibrated defaults"
+    # The kinematic residual (engine.kinematic) is tested: set by `calibrate`, which learns its norm.
+    kinematic: bool = False
 
     @property
     def calibrated(self) -> bool:
@@ -41,6 +43,7 @@ class Calibration:
                        "q_velocity_isolation": t.q_velocity_isolation, "flow_error": t.flow_error,
                        "force_error": t.force_error},
             "residuals": {name: n.to_dict() for name, n in sorted(self.norms.items())},
+            **({"kinematic": True} if self.kinematic else {}),
         }
 
     @classmethod
@@ -48,7 +51,7 @@ class Calibration:
         tuning = FilterTuning(**{k: float(v) for k, v in d.get("tuning", {}).items()})
         norms = {name: ChannelNorm.from_dict(v) for name, v in d.get("residuals", {}).items()}
         return cls(norms, tuning, float(d.get("false_alarm_hours", DEFAULT_FALSE_ALARM_HOURS)),
-                   float(d.get("healthy_hours", 0.0)), str(d.get("source", "rig file")))
+                   float(d.get("healthy_hours", 0.0)), str(d.get("source", "rig file")), bool(d.get("kinematic", False)))
 
 
 def _is_builtin(rig: Rig) -> bool:

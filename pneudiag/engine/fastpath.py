@@ -39,6 +39,7 @@ import numpy as np
 from numba import njit
 
 from .ekf import ekf_run_inputs
+from .kinematic import kinematic_run
 from . import evaluate
 from .evaluate import K_MEAN, K_VAR
 from .modelerror import normalise_whiten
@@ -56,20 +57,20 @@ C_NULL, C_HALF, C_PATM, C_STROKE, C_DT, C_HOLD, C_GAP, C_KMEAN, C_KVAR, C_WHITEN
 # each slot's (offset, length), then the dimensions D_*.
 F_SLOTS = ("const", "params", "F", "q", "r", "scale", "mean", "std", "beta", "gamma", "ar", "sd", "lo", "hi", "h",
            "mstate", "clock", "pl_max", "pl_min", "z", "P", "whist", "ht", "hu", "hY", "hzs", "hsupply", "g", "peak",
-           "times", "xout")
+           "times", "xout", "kconst", "kst", "kP", "kxr", "kar")
 I_SLOTS = ("cols_used", "mcounts", "pl_n", "pl_low", "wcounts", "hend", "last_zero", "count", "crossout", "handled")
-B_SLOTS = ("used", "active", "hmask", "fired", "maskout")
+B_SLOTS = ("used", "active", "hmask", "fired", "maskout", "krm")
 (FS_CONST, FS_PARAMS, FS_F, FS_Q, FS_R, FS_SCALE, FS_MEAN, FS_STD, FS_BETA, FS_GAMMA, FS_AR, FS_SD, FS_LO, FS_HI, FS_H,
  FS_MSTATE, FS_CLOCK, FS_PLMAX, FS_PLMIN, FS_Z, FS_P, FS_WHIST, FS_HT, FS_HU, FS_HY, FS_HZS, FS_HSUPPLY, FS_G, FS_PEAK,
- FS_TIMES, FS_XOUT) = range(len(F_SLOTS))
+ FS_TIMES, FS_XOUT, FS_KCONST, FS_KST, FS_KP, FS_KXR, FS_KAR) = range(len(F_SLOTS))
 (IS_COLSUSED, IS_MCOUNTS, IS_PLN, IS_PLLOW, IS_WCOUNTS, IS_HEND, IS_LASTZERO, IS_COUNT, IS_CROSSOUT,
  IS_HANDLED) = range(len(F_SLOTS), len(F_SLOTS) + len(I_SLOTS))
-BS_USED, BS_ACTIVE, BS_HMASK, BS_FIRED, BS_MASKOUT = range(len(F_SLOTS) + len(I_SLOTS),
-                                                          len(F_SLOTS) + len(I_SLOTS) + len(B_SLOTS))
+BS_USED, BS_ACTIVE, BS_HMASK, BS_FIRED, BS_MASKOUT, BS_KRM = range(len(F_SLOTS) + len(I_SLOTS),
+                                                                  len(F_SLOTS) + len(I_SLOTS) + len(B_SLOTS))
 RING = ("ht", "hu", "hY", "hzs", "hsupply", "hmask")  # History's rows, (cap, ...)
 N_SLOTS = len(F_SLOTS) + len(I_SLOTS) + len(B_SLOTS)
-D_M, D_P, D_CAP, D_NZ, D_MAXN = (2 * N_SLOTS + i for i in range(5))
-ROW = 2 * N_SLOTS + 5
+D_M, D_P, D_CAP, D_NZ, D_MAXN, D_MK = (2 * N_SLOTS + i for i in range(6))  # D_M: the Kalman residuals; D_MK: all
+ROW = 2 * N_SLOTS + 6
 
 
 @njit(cache=True, inline="always")
@@ -81,7 +82,8 @@ def _slot(buf, row, s):
 @njit(cache=True, nogil=True)
 def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, active, mean, std, beta, gamma, ar, sd,
                lo, hi, h, mstate, clock, mcounts, pl_n, pl_low, pl_max, pl_min, z, P, whist, wcounts, ht, hu, hY, hmask, hzs,
-               hsupply, hend, g, last_zero, fired, peak, times, count, xout, maskout, crossout, judge):
+               hsupply, hend, g, last_zero, fired, peak, times, count, xout, maskout, crossout, kconst, kst, kP, kxr, kar,
+               krm, judge):
     """One armed push of samples t (n,) with readings R[:, cols[c]] (SI) for each of INPUTS;
     with ``judge`` False, a latched monitor's (the filter, mask and ring buffer go on, the
     CUSUMs are not run: Monitor._evaluate does nothing when latched).
@@ -89,9 +91,11 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
     times (3,): the monitor's last accepted, last processed and end times; count (1,): its
     samples. Returns the code; the normalised residuals, the mask and the CUSUMs' crossings
     (m, 3, 2) are left in xout, maskout and crossout (read after CROSSED). NOT_HANDLED leaves
-    every state array as it was."""
+    every state array as it was. kconst (8,): the kinematic residual's constants (KinematicResidual.
+    constants, then its healthy mean and std), empty where the monitor has none; kst, kP, kxr, kar,
+    krm its state (engine.kinematic)."""
     n = t.shape[0]
-    m = cols_used.shape[0]
+    m = cols_used.shape[0] + (1 if kconst.shape[0] > 0 else 0)
     # Monitor.push / _process: in order (NaN compares False) and no interval longer than GAP_FACTOR dt
     prev = times[1]
     if n == 0 or n > xout.shape[0] or not (times[0] == prev):
@@ -141,11 +145,21 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
         x = normalise_whiten(innov, svar, cols_used, mean, std, zs, u, params, F, const[C_STROKE], mask, active, beta,
                              gamma, ar, sd, lo, hi, whist, wcounts)
     else:  # Diagnoser.normalise: the same operations in the same order
-        x = np.empty((n, m))
+        x = np.empty((n, cols_used.shape[0]))
         for i in range(n):
-            for j in range(m):
+            for j in range(cols_used.shape[0]):
                 c = cols_used[j]
                 x[i, j] = (innov[i, c] / np.sqrt(svar[i, c]) - mean[j]) / std[j]
+    if kconst.shape[0] > 0:  # ResidualStage.finish's kinematic column
+        kin = np.empty(n)
+        kinematic_run(Y[:, 0].copy(), Y[:, 3].copy(), mask, kconst[0], kconst[1], kconst[2], kconst[3], kconst[4],
+                      kconst[5], kst, kP, kxr, kar, krm, kin)
+        xk = np.empty((n, m))
+        for i in range(n):
+            for j in range(m - 1):
+                xk[i, j] = x[i, j]
+            xk[i, m - 1] = (kin[i] - kconst[6]) / kconst[7]
+        x = xk
     # History.append
     cap = ht.shape[0]
     e = hend[0]
@@ -188,23 +202,25 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
 @njit(cache=True, nogil=True)
 def _monitor_step(t, R, cols, Fb, Ib, Bb, row, judge):
     """armed_step on the views of one monitor's slots (its row of the arena's table)."""
-    m, p, cap, nz, maxn = row[D_M], row[D_P], row[D_CAP], row[D_NZ], row[D_MAXN]
+    m, p, cap, nz, maxn, mk = row[D_M], row[D_P], row[D_CAP], row[D_NZ], row[D_MAXN], row[D_MK]
     code = armed_step(
         t, R, cols, _slot(Fb, row, FS_CONST), _slot(Bb, row, BS_USED), _slot(Ib, row, IS_COLSUSED),
         _slot(Fb, row, FS_PARAMS), _slot(Fb, row, FS_F), _slot(Fb, row, FS_Q), _slot(Fb, row, FS_R),
         _slot(Fb, row, FS_SCALE), _slot(Bb, row, BS_ACTIVE), _slot(Fb, row, FS_MEAN), _slot(Fb, row, FS_STD),
         _slot(Fb, row, FS_BETA).reshape((m, -1)), _slot(Fb, row, FS_GAMMA).reshape((m, -1)),
         _slot(Fb, row, FS_AR).reshape((m, p)), _slot(Fb, row, FS_SD), _slot(Fb, row, FS_LO), _slot(Fb, row, FS_HI),
-        _slot(Fb, row, FS_H).reshape((m, 3)), _slot(Fb, row, FS_MSTATE), _slot(Fb, row, FS_CLOCK),
+        _slot(Fb, row, FS_H).reshape((mk, 3)), _slot(Fb, row, FS_MSTATE), _slot(Fb, row, FS_CLOCK),
         _slot(Ib, row, IS_MCOUNTS), _slot(Ib, row, IS_PLN), _slot(Ib, row, IS_PLLOW), _slot(Fb, row, FS_PLMAX),
         _slot(Fb, row, FS_PLMIN), _slot(Fb, row, FS_Z), _slot(Fb, row, FS_P).reshape((nz, nz)),
         _slot(Fb, row, FS_WHIST).reshape((m, p)), _slot(Ib, row, IS_WCOUNTS), _slot(Fb, row, FS_HT),
         _slot(Fb, row, FS_HU), _slot(Fb, row, FS_HY).reshape((cap, 4)), _slot(Bb, row, BS_HMASK),
         _slot(Fb, row, FS_HZS).reshape((cap, nz)), _slot(Fb, row, FS_HSUPPLY), _slot(Ib, row, IS_HEND),
-        _slot(Fb, row, FS_G).reshape((m, 3)), _slot(Ib, row, IS_LASTZERO).reshape((m, 3)),
-        _slot(Bb, row, BS_FIRED).reshape((m, 3)), _slot(Fb, row, FS_PEAK).reshape((m, 3)), _slot(Fb, row, FS_TIMES),
-        _slot(Ib, row, IS_COUNT), _slot(Fb, row, FS_XOUT).reshape((maxn, m)), _slot(Bb, row, BS_MASKOUT),
-        _slot(Ib, row, IS_CROSSOUT).reshape((m, 3, 2)), judge)
+        _slot(Fb, row, FS_G).reshape((mk, 3)), _slot(Ib, row, IS_LASTZERO).reshape((mk, 3)),
+        _slot(Bb, row, BS_FIRED).reshape((mk, 3)), _slot(Fb, row, FS_PEAK).reshape((mk, 3)), _slot(Fb, row, FS_TIMES),
+        _slot(Ib, row, IS_COUNT), _slot(Fb, row, FS_XOUT).reshape((maxn, mk)), _slot(Bb, row, BS_MASKOUT),
+        _slot(Ib, row, IS_CROSSOUT).reshape((mk, 3, 2)), _slot(Fb, row, FS_KCONST), _slot(Fb, row, FS_KST),
+        _slot(Fb, row, FS_KP).reshape((3, 3)), _slot(Fb, row, FS_KXR), _slot(Fb, row, FS_KAR), _slot(Bb, row, BS_KRM),
+        judge)
     if code != NOT_HANDLED:
         _slot(Ib, row, IS_HANDLED)[0] += 1
     return code
@@ -251,7 +267,17 @@ class FastPath:
         const[C_CLIP] = evaluate.CLIP  # read when the arena is made, as the stages read it per push
         mean, std = diag.norm_arrays(gen)
         m, p = len(mon.names), wh.ar.shape[1]
-        self.dims = (m, p, hist.cap, len(stage.z), self.max_n)
+        self.dims = (len(gen.residual_names), p, hist.cap, len(stage.z), self.max_n, m)
+        kin = stage.kin
+        if kin is not None:
+            kn = diag.calibration.norm(mon.names[-1])
+            kconst = np.concatenate([kin.constants, [kn.mean, kn.std]])
+            kstate = {"kst": (kin, "st"), "kP": (kin, "P"), "kxr": (kin, "rx_ring"), "kar": (kin, "ra_ring")}
+        else:
+            from .kinematic import RING as KRING
+
+            kconst = np.empty(0)
+            kstate = {"kst": np.zeros(6), "kP": np.zeros((3, 3)), "kxr": np.zeros(KRING), "kar": np.zeros(KRING)}
         # (slot, the object and attribute it comes from and goes back to as a view, or a constant)
         self.f = {"const": const, "params": model.params, "F": gen.F, "q": gen.q, "r": gen.r, "scale": gen.scale,
                   "mean": mean, "std": std, "beta": wh.beta, "gamma": wh.gamma, "ar": wh.ar, "sd": wh.sd, "lo": wh.lo,
@@ -259,13 +285,15 @@ class FastPath:
                   "pl_min": (pl, "_min"), "z": (stage, "_z"), "P": (stage, "_P"), "whist": (wh, "hist"),
                   "ht": (hist, "t"), "hu": (hist, "u"), "hY": (hist, "Y"), "hzs": (hist, "zs"),
                   "hsupply": (hist, "supply") if hist.supply is not None else np.empty(0), "g": (cus, "g"),
-                  "peak": (mon, "_peak"), "times": (mon, "_times"), "xout": np.zeros((self.max_n, m))}
+                  "peak": (mon, "_peak"), "times": (mon, "_times"), "xout": np.zeros((self.max_n, m)),
+                  "kconst": kconst, **kstate}
         self.i = {"cols_used": np.flatnonzero(gen.used), "mcounts": (msk, "_counts"), "pl_n": (pl, "_n"),
                   "pl_low": (pl, "_low"), "wcounts": (wh, "counts"), "hend": (hist, "_end"),
                   "last_zero": (cus, "last_zero"), "count": (mon, "_count"), "crossout": np.zeros((m, 3, 2), np.int64),
                   "handled": np.zeros(1, np.int64)}
         self.b = {"used": gen.used, "active": np.array(wh.active, dtype=np.bool_), "hmask": (hist, "mask"),
-                  "fired": (cus, "fired"), "maskout": np.zeros(self.max_n, np.bool_)}
+                  "fired": (cus, "fired"), "maskout": np.zeros(self.max_n, np.bool_),
+                  "krm": (kin, "rm_ring") if kin is not None else np.ones(kstate["kxr"].size, np.bool_)}
         # The arena is made at the first push (a session makes one for all its monitors instead:
         # copying a 60 s ring buffer twice would hold up the frame on which the monitors start).
         self.arena: Arena | None = None

@@ -23,6 +23,8 @@ from .generator import Block
 from .isolate import describe_size, fit_candidate, rank, window_for
 from .bank import ObserverBank
 from .kalman import KalmanResidual
+from .kinematic import NAME as KINEMATIC
+from .kinematic import SENSORS as KINEMATIC_SENSORS
 from .parity import ParityResidual
 from .lpv import SENSORS
 from .modelerror import Whitener
@@ -221,14 +223,24 @@ class Diagnoser:
         t = prep.block.t
         w = window_for(self.model, prep.block, zs, first.onset, first.alarm, self.rules, gen.used, self.isolation_tuning)
         present = set(prep.channels)
-        fits = []
-        for rule in self.rules.faults:
-            if not set(rule.detect_needs) <= present:
-                continue
-            fit = fit_candidate(self.model, w, rule, self.rules, gen.used, self.isolation_tuning)
-            if fit is not None:
-                fits.append(fit)
-        ranked = rank(fits, self.rules)
+        # No flow, force or friction law enters the kinematic residual (engine.kinematic): where it
+        # crossed, the fault is the position or the acceleration sensor's.
+        kinematic = any(d.residual == KINEMATIC for d in [first, *alarms])
+        ranked = []
+        for only_kinematic in ((True, False) if kinematic else (False,)):
+            fits = []
+            for rule in self.rules.faults:
+                if not set(rule.detect_needs) <= present:
+                    continue
+                if only_kinematic and not (rule.cls == "sensor" and rule.component in KINEMATIC_SENSORS):
+                    continue
+                fit = fit_candidate(self.model, w, rule, self.rules, gen.used, self.isolation_tuning)
+                if fit is not None:
+                    fits.append(fit)
+            ranked = rank(fits, self.rules)
+            if ranked:
+                kinematic = only_kinematic
+                break
         near = sorted({d.residual + ":" + d.kind for d in alarms if d.alarm - first.alarm < int(0.5 / prep.dt)})
         if not ranked:
             return None
@@ -238,6 +250,9 @@ class Diagnoser:
                 if f.confidence >= self.rules.settings.alternative_min_confidence]
         evidence = [f"{first.residual} ({first.kind}) crossed its threshold at t = {t[first.alarm]:.3f} s; "
                     f"its CUSUM left zero at t = {t[first.onset]:.3f} s"]
+        if kinematic:
+            evidence.append("the kinematic residual (the position reading against the acceleration reading integrated "
+                            "twice, which no flow or force law enters) is out of range: a fault of one of those two sensors")
         if best.rule.explain:
             evidence.append(best.rule.explain)
         evidence += best.evidence

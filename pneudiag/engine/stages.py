@@ -151,8 +151,17 @@ class ResidualStage:
 
         self.diagnoser = diagnoser
         self.gen = KalmanResidual(diagnoser.model, dt, present, diagnoser.calibration.tuning)
-        self.names = self.gen.residual_names
         self.whitener = diagnoser.whitener(self.gen)  # engine.modelerror: the healthy model error taken out
+        # engine.kinematic: position against the acceleration integrated twice, where the
+        # calibration has it and both readings are logged (columns 0 and 3 of the block's Y)
+        self.kin = None
+        if diagnoser.calibration.kinematic and present[0] and present[3]:
+            from .kinematic import NAME, KinematicResidual
+
+            self.kin = KinematicResidual(diagnoser.rig.sensors, dt)
+            self.names = self.gen.residual_names + [NAME]
+        else:
+            self.names = self.gen.residual_names
         self._z: np.ndarray | None = None
         self._P: np.ndarray | None = None
 
@@ -186,6 +195,8 @@ class ResidualStage:
 
         self.z, self.P = initial_state(self.diagnoser.model, block)
         self.whitener.reset()
+        if self.kin is not None:
+            self.kin.reset()
 
     def push(self, block):
         """Normalised residuals (n, m), prior states (n, 5), raw innovations and their variances."""
@@ -207,11 +218,17 @@ class ResidualStage:
         innov, svar, zs = filtered
         if restarted:
             self.whitener.reset()
+            if self.kin is not None:
+                self.kin.reset()
         if self.whitener.any:  # normalised and whitened in one compiled pass (engine.modelerror)
             mean, std = self.diagnoser.norm_arrays(self.gen)
             x = self.whitener.push_raw(innov, svar, self.gen.used, mean, std, zs, block.u_open, block.mask)
         else:
             x = self.diagnoser.normalise(self.gen, innov, svar)
+        if self.kin is not None:
+            n = self.diagnoser.calibration.norm(self.names[-1])
+            k = (self.kin.push(block.Y[:, 0], block.Y[:, 3], block.mask) - n.mean) / n.std
+            x = np.column_stack([x, k])
         return x, zs, innov, svar
 
 

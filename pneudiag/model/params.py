@@ -122,6 +122,9 @@ class Sensors:
     # iMEMS accelerometer (ADXL-class): ~0.05 m/s^2 rms noise, 0.01 m/s^2 steps.
     acceleration_noise_m_per_s2: float = 0.05
     acceleration_resolution_m_per_s2: float = 0.01
+    # How late the accelerometer reports (its sensing and anti-alias bandwidth: two first-order
+    # poles at f_c lag 2 / (2 pi f_c)); `fit` chooses it on healthy logs (engine.kinematic).
+    acceleration_lag_s: float = 0.0
 
 
 @dataclass(frozen=True)
