@@ -321,6 +321,7 @@ def _run_nominal(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, inno
     neither changes how NaN (a missing sample) propagates or is tested."""
     n = Y.shape[0]
     has_supply = supply.shape[0] > 0
+    want_loglik = loglik.shape[0] > 0
     # this sample's plant-fault vector: the measured supply enters as a drop (else the rig's, untouched)
     F0 = F0_rig.copy() if has_supply else F0_rig
     A4 = np.empty((4, 4))
@@ -398,7 +399,8 @@ def _run_nominal(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, inno
                 inv = 1.0 / s
                 e2s = e * e * inv
                 nis[k] += e2s
-                loglik[k] -= 0.5 * (_LOG_2PI + math.log(s) + e2s)
+                if want_loglik:  # four logarithms a sample, for the callers that rank by likelihood
+                    loglik[k] -= 0.5 * (_LOG_2PI + math.log(s) + e2s)
                 for i in range(NZ):
                     z[i] += ph[i] * inv * e
                 for i in range(NZ):
@@ -409,13 +411,13 @@ def _run_nominal(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, inno
         clamp(z, P)
         # Predict: re-linearise at the posterior, discretise, propagate; a fast transient in
         # up to MAX_SUBSTEPS re-linearised pieces (lpv.substeps).
-        _step5(z, u_open[k], P, F0, R, 1.0, scale, A4, dfds, f4, M, E, g, X, X2, X3, X4, B, gx, g2, g3, g4, b)
+        _step5(z, u_open[k], P, F0, R, 1.0, scale, A4, dfds, f4, M, E, g, X, X2, X3, X4, B, gx, g2, g3, g4, b, True)
         n_sub = substeps(g[0] * scale[0] * dt, g[1] * scale[1] * dt, g[3] * scale[3] * dt, g[4] * scale[4] * dt)
         h = dt / n_sub
         for sub in range(n_sub):
-            if n_sub > 1:
+            if n_sub > 1:  # the first piece starts where the probe was linearised: its Jacobian holds
                 _step5(z, u_open[k], P, F0, R, 1.0 / n_sub, scale, A4, dfds, f4, M, E, g, X, X2, X3, X4, B, gx, g2,
-                       g3, g4, b)
+                       g3, g4, b, sub > 0)
             v0 = z[3]
             for i in range(NZ):
                 z[i] += g[i] * scale[i] * h
@@ -429,11 +431,13 @@ def _run_nominal(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, inno
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
-def _step5(z, u, P, F0, R, frac, scale, A4, dfds, f4, M, E, g, X, X2, X3, X4, B, gx, g2, g3, g4, b):
+def _step5(z, u, P, F0, R, frac, scale, A4, dfds, f4, M, E, g, X, X2, X3, X4, B, gx, g2, g3, g4, b, relinearise):
     """The five-state model linearised at z over frac * dt: E = exp(M), and g the scaled mean
     step per unit time (z += g * scale * frac * dt). lpv.continuous and lpv.discretise written
-    out: M = A dt and g = f in scaled units straight from the Jacobian (R holds s_j / s_i dt)."""
-    jacobian(z[0], z[1], z[2], z[3], z[4], P, F0, True, A4, dfds, f4)
+    out: M = A dt and g = f in scaled units straight from the Jacobian (R holds s_j / s_i dt).
+    Without ``relinearise`` the Jacobian already in A4, dfds, f4 (of this z) is used."""
+    if relinearise:
+        jacobian(z[0], z[1], z[2], z[3], z[4], P, F0, True, A4, dfds, f4)
     for i in range(4):
         for j in range(4):
             M[i, j] = A4[i, j] * R[i, j] * frac
@@ -501,7 +505,7 @@ def ekf_run(u_open, Y, used, mask, P, F0, q, r, z0, P0, dt, scale, hyp_kind=0, h
 
 @njit(cache=True, nogil=True)  # no interpreter lock: a file's next chunk is parsed meanwhile (io.stream_read)
 def ekf_run_inputs(u_open, supply, Y, used, mask, P, F0, q, r, z0, P0, dt, scale, hyp_kind=0, hyp_index=-1,
-                   half_range=5.0):
+                   half_range=5.0, likelihood=True):
     """Run the filter over a block. Y is (n, 4) in lpv.SENSORS order, NaN where missing;
     ``supply`` (n,) the logged supply pressure (Pa abs) as a per-sample input, NaN where
     missing, or empty for the rig's (`ekf_run`).
@@ -511,17 +515,20 @@ def ekf_run_inputs(u_open, supply, Y, used, mask, P, F0, q, r, z0, P0, dt, scale
     states. Returns innovations (n, 4) and their variances S_ii (n, 4) (NaN where a channel
     was not used), the NIS (n,), the log-likelihood of each sample (n,), the prior state
     estimates (n, len(z0)), and the final (z, P) so that a stream can continue from it.
+    ``likelihood=False``: the nominal filter leaves the log-likelihood out (it returns an empty
+    array): the residual stages never read it, and its logarithms are a few per cent of the loop.
     """
     n = Y.shape[0]
     nz = z0.shape[0]
     innov = np.full((n, 4), np.nan)
     svar = np.full((n, 4), np.nan)
     nis = np.zeros(n)
-    loglik = np.zeros(n)
+    nominal = nz == NZ and hyp_kind == HYP_NONE
+    loglik = np.zeros(n if likelihood or not nominal else 0)
     zs = np.empty((n, nz))
     z = z0.copy()
     Pk = P0.copy()
-    if nz == NZ and hyp_kind == HYP_NONE:
+    if nominal:
         _run_nominal(u_open, supply, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis, loglik, zs, z, Pk)
     else:
         _run_general(u_open, supply, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_index, half_range,

@@ -137,7 +137,7 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
     plausibility_counts(V, present, const[C_PATM], pl_n, pl_low, pl_max, pl_min)
     # ResidualStage.run_filter: the filter tracks through masked samples (KalmanResidual.run_full)
     innov, svar, _, _, zs, z1, P1 = ekf_run_inputs(u, supply, Y, used, np.zeros(n, dtype=np.bool_), params, F, q, r,
-                                                   z, P, const[C_DT], scale, 0, -1, const[C_HALF])
+                                                   z, P, const[C_DT], scale, 0, -1, const[C_HALF], False)
     z[:] = z1
     P[:, :] = P1
     # ResidualStage.finish

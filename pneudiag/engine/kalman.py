@@ -56,9 +56,11 @@ class KalmanResidual:
         self._kf = None  # filterpy's KalmanFilter once step() is used
 
     # -- batch ------------------------------------------------------------------------------
-    def run_full(self, block: Block, z0: np.ndarray | None = None, P0: np.ndarray | None = None):
+    def run_full(self, block: Block, z0: np.ndarray | None = None, P0: np.ndarray | None = None,
+                 likelihood: bool = True):
         """Everything the compiled filter returns (innovations, S, NIS, log-likelihood, states,
-        final z and P); from (z0, P0) when given, so that a stream continues where its last chunk ended."""
+        final z and P); from (z0, P0) when given, so that a stream continues where its last chunk ended.
+        ``likelihood=False``: the log-likelihood is left out (an empty array; ekf.ekf_run_inputs)."""
         if z0 is None:
             z0, P0 = initial_state(self.model, block)
         # The filter keeps tracking through masked stretches (end stops): the mask only keeps
@@ -66,7 +68,7 @@ class KalmanResidual:
         supply = np.empty(0) if block.supply is None else np.ascontiguousarray(block.supply, dtype=float)
         return ekf_run_inputs(block.u_open, supply, block.Y, self.used, np.zeros(len(block.t), dtype=np.bool_),
                               self.model.params, self.F, self.q, self.r, z0, P0, self.dt, self.scale, 0, -1,
-                              self.model.half_range_v)
+                              self.model.half_range_v, likelihood)
 
     def run(self, block: Block) -> np.ndarray:
         innov, svar, *_ = self.run_full(block)

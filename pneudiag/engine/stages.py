@@ -210,7 +210,7 @@ class ResidualStage:
             from .kalman import initial_state
 
             self.z, self.P = initial_state(self.diagnoser.model, restart_from)
-        innov, svar, _, _, zs, self.z, self.P = self.gen.run_full(block, self.z, self.P)
+        innov, svar, _, _, zs, self.z, self.P = self.gen.run_full(block, self.z, self.P, likelihood=False)
         return innov, svar, zs
 
     def finish(self, block, filtered, restarted: bool = False):
