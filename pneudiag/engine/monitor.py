@@ -90,10 +90,17 @@ class History:
     def append(self, t, u, Y, mask, zs, supply=None) -> None:
         n = len(t)
         assert n <= self.cap
-        idx = np.arange(self.end, self.end + n) % self.cap
-        self.t[idx], self.u[idx], self.Y[idx], self.mask[idx], self.zs[idx] = t, u, Y, mask, zs
-        if self.supply is not None:
-            self.supply[idx] = supply
+        # At most two contiguous stretches of the ring (before and after its wrap): slice copies,
+        # not an index array per sample (a tenth of the cost on analyze's 15 000-sample pieces).
+        a = self.end % self.cap
+        first = min(n, self.cap - a)
+        for lo, hi, src in ((a, a + first, slice(0, first)), (0, n - first, slice(first, n))):
+            if hi <= lo:
+                continue
+            self.t[lo:hi], self.u[lo:hi], self.Y[lo:hi], self.mask[lo:hi], self.zs[lo:hi] = (
+                t[src], u[src], Y[src], mask[src], zs[src])
+            if self.supply is not None:
+                self.supply[lo:hi] = supply if np.ndim(supply) == 0 else np.asarray(supply)[src]
         self.end += n
 
     def slice(self, a: int, b: int):
