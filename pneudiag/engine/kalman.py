@@ -19,15 +19,17 @@ from .ekf import _model
 def initial_state(model: ActuatorModel, block: Block) -> tuple[np.ndarray, np.ndarray]:
     """z0 and P0 from the first finite measurements (pressures and position are measured)."""
     Y = block.Y
-    p_eq = model.equilibrium_pressures()
 
     def first(c, default):
+        """The first finite reading of channel c, else ``default()``: the centred-valve pressures
+        are only solved for (scipy's brentq, and its ~0.3 s import) when a pressure is not logged."""
         col = Y[:, c]
         ok = np.flatnonzero(np.isfinite(col))
-        return float(col[ok[0]]) if len(ok) else default
+        return float(col[ok[0]]) if len(ok) else default()
 
     s0 = float(block.u_open[0]) if np.isfinite(block.u_open[0]) else 0.0  # no command logged: start centred
-    z0 = np.array([first(1, p_eq[0]), first(2, p_eq[1]), first(0, model.stroke / 2), 0.0, s0])
+    z0 = np.array([first(1, lambda: model.equilibrium_pressures()[0]), first(2, lambda: model.equilibrium_pressures()[1]),
+                   first(0, lambda: model.stroke / 2), 0.0, s0])
     P0 = np.diag([
         (5e3 if np.isfinite(Y[:, 1]).any() else 2e5) ** 2,
         (5e3 if np.isfinite(Y[:, 2]).any() else 2e5) ** 2,
