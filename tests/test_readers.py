@@ -527,7 +527,7 @@ def test_writer_is_atomic_on_failure(tmp_path, monkeypatch):
         out.write(b"0,1,2\n")
         raise OSError("disk full")
 
-    monkeypatch.setattr("pneudiag.io.write.pa_csv.write_csv", fail_midway)
+    monkeypatch.setattr("pyarrow.csv.write_csv", fail_midway)  # io.write imports pyarrow.csv when it writes
     with pytest.raises(OSError):
         write_log(synthetic_log(), path)
     assert path.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["keep.csv"]

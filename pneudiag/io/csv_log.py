@@ -15,13 +15,16 @@ import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from pneudiag.errors import LogError
 from pneudiag.io.mapping import ColumnSpec, SourceColumns, resolve_columns
 from pneudiag.io.read import ReadOptions, SourceTable, default_actuator, to_numeric
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 _DELIMITERS = (",", ";", "\t")
 
@@ -199,6 +202,8 @@ def _parse(
     path: str, body: bytes, head: _Head, used: list[int], options: ReadOptions, as_text: bool
 ) -> pd.DataFrame:
     """All columns, unused ones as text (so pandas still rejects rows with extra fields)."""
+    import pandas as pd  # lazily: io.stream_read takes only the head parser from this module
+
     ncols = len(head.labels)
     dtype = {i: (str if as_text or i not in used else np.float64) for i in range(ncols)}
     numbers = {} if as_text else {"decimal": options.decimal, "thousands": options.thousands}

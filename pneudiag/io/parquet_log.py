@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -48,6 +47,8 @@ def _metadata(path: str, schema_metadata: dict[bytes, bytes]) -> dict[str, str]:
 
 
 def _values(path: str, column: pa.ChunkedArray, spec: ColumnSpec) -> np.ndarray:
+    import pandas as pd  # lazily: io.stream_read takes only _metadata from this module
+
     series = column.to_pandas()
     if pd.api.types.is_numeric_dtype(series):
         return series.to_numpy(dtype=float, na_value=np.nan)

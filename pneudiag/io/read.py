@@ -21,14 +21,17 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from pneudiag.errors import LogError, UsageError
 from pneudiag.io.mapping import ChannelMap, ColumnSpec
 from pneudiag.logdata import DEFAULT_ACTUATOR, ActuatorLog, Gap, Log
 from pneudiag.units import CHANNELS
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 # The channels of the contract's example log; when one is absent the log says so.
 EXPECTED_CHANNELS = ("valve_cmd", "position", "pressure_p", "pressure_n", "acceleration")
@@ -121,6 +124,8 @@ def default_actuator(metadata: dict[str, str], options: ReadOptions) -> str:
 
 def to_numeric(values: pd.Series) -> tuple[np.ndarray, int | None]:
     """Float values (NaN where empty) and the position of the first unparseable cell, if any."""
+    import pandas as pd  # lazily: a plain CSV read in chunks (io.stream_read, io.fast_csv) needs no pandas
+
     numbers = pd.to_numeric(values, errors="coerce")
     bad = np.flatnonzero(numbers.isna().to_numpy() & values.notna().to_numpy())
     return numbers.to_numpy(dtype=float, na_value=np.nan), (int(bad[0]) if len(bad) else None)

@@ -15,14 +15,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.csv as pa_csv
-import pyarrow.parquet as pq
 
 from pneudiag import units as units_mod
 from pneudiag.atomic import atomic_path
 from pneudiag.errors import UsageError
-from pneudiag.io.parquet_log import METADATA_KEY
 from pneudiag.logdata import Log
 
 KNOWN_KEYS = ("rig", "actuator", "valve_null_V", "sample_rate_Hz")  # written first, in this order
@@ -123,7 +119,12 @@ def _metadata(log: Log) -> dict[str, str]:
     return {key: str(value).replace("\r", " ").replace("\n", " ").strip() for key, value in ordered.items()}
 
 
+# pyarrow (and the pandas it loads) are imported by the writers only: ~0.6 s of every command's
+# start-up otherwise, `analyze` of a plain CSV included, which reads without them (io.fast_csv).
 def _write_csv(path: Path, metadata: dict[str, str], columns: list[_OutColumn]) -> None:
+    import pyarrow as pa
+    import pyarrow.csv as pa_csv
+
     head = "".join(f"# {key}: {value}\n" for key, value in metadata.items())
     head += ",".join(column.label for column in columns) + "\n"
     # Rounded floats print in their shortest form (100.5, not 100.5000); NaN becomes null, an empty cell.
@@ -136,6 +137,11 @@ def _write_csv(path: Path, metadata: dict[str, str], columns: list[_OutColumn]) 
 
 
 def _write_parquet(path: Path, metadata: dict[str, str], columns: list[_OutColumn]) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from pneudiag.io.parquet_log import METADATA_KEY
+
     table = pa.table({c.label: pa.array(c.values, type=pa.float64()) for c in columns})
     table = table.replace_schema_metadata({METADATA_KEY: json.dumps(metadata).encode("utf-8")})
     with atomic_path(path) as tmp:
