@@ -244,3 +244,20 @@ def test_a_log_masked_throughout_is_an_error_that_says_why(diagnoser):
     res = diagnoser.diagnose_actuator(act, "at-stop.csv")
     assert res.status == "error"
     assert "every sample is masked" in res.error and "end-stop contact" in res.error
+
+
+@pytest.mark.parametrize("early_s", [0.0, 0.3, 0.8])
+def test_a_stuck_reading_is_found_when_the_onset_estimate_is_early(diagnoser, early_s):
+    """A CUSUM's change point is the last time it was at zero, which can come well before the
+    fault when the statistic wandered: the stuck test looks for the run of one repeated value
+    near the estimated onset, not only at it."""
+    from pneudiag.engine.pipeline import Detection, prepare
+
+    log, _ = simulate(Rig(), SimConfig(profile="square", duration_s=12.0, seed=21,
+                                       faults=(parse_fault("sensor/acceleration/stuck@6"),)))
+    prep = prepare(log.actuator(), diagnoser.model)
+    gen, _, zs, *_ = diagnoser.residuals(prep)
+    k = int(np.searchsorted(prep.block.t, 6.0))
+    first = Detection("kalman.acceleration", "var", k - int(early_s / prep.dt), k + 100)
+    finding = diagnoser._isolate(prep, gen, zs, first, [first])
+    assert finding is not None and finding.label == "sensor/acceleration/stuck", finding and finding.label

@@ -166,3 +166,14 @@ def test_streamed_in_chunks_the_events_are_the_same(calibrated):
     whole = run(act.n_samples)
     assert any(e[0] == "alarm" and e[3] == "acceleration" for e in whole)
     assert run(7) == whole and run(1000) == whole
+
+
+def test_the_observer_bank_tells_its_two_sensors_apart():
+    from pneudiag.engine.pipeline import kinematic_suspects
+
+    # the observer blind to the faulty sensor stays quiet while the other responds
+    assert kinematic_suspects({"position": 0.5, "pressure_p": 0.35, "acceleration": 0.03}) == ("acceleration",)
+    assert kinematic_suspects({"position": -0.8, "pressure_p": 1.2, "acceleration": 0.7}) == ("position",)
+    # both respond alike, or one is not logged: both stay suspects
+    assert kinematic_suspects({"position": 0.5, "acceleration": 0.4}) == ("position", "acceleration")
+    assert kinematic_suspects({"position": 0.5}) == ("position", "acceleration")

@@ -33,6 +33,7 @@ from .rules import FaultRule, Rules
 
 AIR_DENSITY_ANR = 1.185  # kg/m^3 at 20 degC, 1 atm, 65 % RH (ISO 8778 ANR), for l/min (ANR)
 _P0_WINDOW = np.array([2e3, 2e3, 1e-4, 0.01, 0.02]) ** 2
+STUCK_SEARCH_S = 1.0  # a stuck reading's run may start this long after the estimated onset
 
 
 @dataclass
@@ -201,12 +202,20 @@ def _signal_test(est: Estimator, rule: FaultRule, w: Window, model: ActuatorMode
         fin = post[np.isfinite(post)]
         if len(fin) < 20:
             return None
-        # The run of one repeated value from the onset on, while the model expects change.
-        changes = np.flatnonzero(np.diff(fin) != 0)
-        run = int(changes[0]) + 1 if len(changes) else len(fin)
+        # The longest run of one repeated value that starts within STUCK_SEARCH_S of the onset,
+        # while the model expects change. Not only from the onset itself: a CUSUM's change-point
+        # estimate is the last time it was at zero, which may be a few hundred ms early when the
+        # statistic wandered before the fault.
+        edges = np.concatenate([[0], np.flatnonzero(np.diff(fin) != 0) + 1, [len(fin)]])
+        lengths = np.diff(edges)
+        dt = float(np.median(np.diff(w.block.t))) if len(w.block.t) > 1 else 1e-3
+        starts = edges[:-1] < max(1, int(STUCK_SEARCH_S / dt))
+        best = int(np.argmax(np.where(starts, lengths, 0)))
+        a, run = int(edges[best]), int(lengths[best])
         z = w.nominal_innov[w.k_on:, c] / np.sqrt(w.nominal_svar[w.k_on:, c])
-        z = z[np.isfinite(post)][:run]
+        z = z[np.isfinite(post)][a:a + run]
         surprise = float(np.nanmean(np.abs(z))) if np.isfinite(z).any() else 0.0
+        fin = fin[a:]
         # A noisy sensor (noise >= its quantum) repeating one value 200 times is no accident.
         if run >= 50 and run >= 0.5 * len(fin) and (surprise > 1.0 or run >= 200):
             return CandidateFit(rule, float(run), None, None, True, 1.0, decisive=True, evidence=

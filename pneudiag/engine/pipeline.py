@@ -21,7 +21,7 @@ from .calibration import Calibration, calibration_for
 from .evaluate import KINDS
 from .generator import Block
 from .isolate import describe_size, fit_candidate, rank, window_for
-from .bank import ObserverBank
+from .bank import QUIET, RATIO, SEPARATION, ObserverBank, quiet_one
 from .kalman import KalmanResidual
 from .kinematic import NAME as KINEMATIC
 from .kinematic import SENSORS as KINEMATIC_SENSORS
@@ -131,6 +131,24 @@ def nothing_evaluated(channels, samples: int, masked_reasons: dict[str, float]) 
     return None
 
 
+def kinematic_suspects(bank_rise: dict[str, float]) -> tuple[str, ...]:
+    """Which of the kinematic residual's two sensors to fit faults of, from the observer bank's
+    rises: the one whose blind observer stays quiet while the other's responds (a position and an
+    accelerometer gain break the kinematic relation alike, so the relation cannot tell them apart;
+    the bank's other sensors can). Both when the bank does not tell."""
+    pos, acc = bank_rise.get("position", np.nan), bank_rise.get("acceleration", np.nan)
+    if not (np.isfinite(pos) and np.isfinite(acc)):
+        return KINEMATIC_SENSORS
+    if acc < KINEMATIC_QUIET * pos and pos - acc > KINEMATIC_APART:
+        return ("acceleration",)
+    if pos < KINEMATIC_QUIET * acc and acc - pos > KINEMATIC_APART:
+        return ("position",)
+    return KINEMATIC_SENSORS
+
+
+KINEMATIC_QUIET, KINEMATIC_APART = 0.25, 0.2  # the quiet observer's rise below 1/4 of the other's, and 0.2 apart
+
+
 @dataclass
 class Detection:
     residual: str
@@ -226,13 +244,18 @@ class Diagnoser:
         # No flow, force or friction law enters the kinematic residual (engine.kinematic): where it
         # crossed, the fault is the position or the acceleration sensor's.
         kinematic = any(d.residual == KINEMATIC for d in [first, *alarms])
+        bank_scores = None
+        suspects = KINEMATIC_SENSORS
+        if kinematic:  # which of the two: the observer blind to the faulty one stays quiet (engine.bank)
+            bank_scores = self._bank_scores(prep, w)
+            suspects = kinematic_suspects(bank_scores)
         ranked = []
         for only_kinematic in ((True, False) if kinematic else (False,)):
             fits = []
             for rule in self.rules.faults:
                 if not set(rule.detect_needs) <= present:
                     continue
-                if only_kinematic and not (rule.cls == "sensor" and rule.component in KINEMATIC_SENSORS):
+                if only_kinematic and not (rule.cls == "sensor" and rule.component in suspects):
                     continue
                 fit = fit_candidate(self.model, w, rule, self.rules, gen.used, self.isolation_tuning)
                 if fit is not None:
@@ -261,19 +284,24 @@ class Diagnoser:
                 evidence.append(c.tell_apart)
         details.update(best.details)
         details["score"] = best.score
-        evidence += self._structured_evidence(prep, w, details)
+        evidence += self._structured_evidence(prep, w, details, bank_scores)
         return Finding(best.rule.cls, best.rule.component, best.rule.kind, float(t[first.onset]), float(t[first.alarm]),
                        magnitude, unit, best.confidence, alts, evidence, details, near)
 
-    def _structured_evidence(self, prep: Prepared, w, details: dict) -> list[str]:
+    def _bank_scores(self, prep: Prepared, w) -> dict[str, float]:
+        """The rise of each observer of the bank (each blind to one sensor) over the isolation window."""
+        bank = ObserverBank(self.model, prep.dt, w.block.present, self.isolation_tuning)
+        return bank.isolation_scores(bank.run(w.block), w.k_on)
+
+    def _structured_evidence(self, prep: Prepared, w, details: dict, bank_scores: dict | None = None) -> list[str]:
         """What the observer bank and the structured parity residuals say over the isolation window.
 
         Reported as evidence beside the hypothesis fits (which decide): a person can check
         that the sensor or group they point at agrees with the verdict.
         """
         out = []
-        bank = ObserverBank(self.model, prep.dt, w.block.present, self.isolation_tuning)
-        sensor, scores = bank.isolate_sensor(bank.run(w.block), w.k_on)
+        scores = self._bank_scores(prep, w) if bank_scores is None else bank_scores
+        sensor = quiet_one(scores, QUIET, SEPARATION, RATIO)
         details["bank_rise"] = {k: round(float(v), 3) for k, v in scores.items() if np.isfinite(v)}
         if sensor:
             out.append(f"observer bank: only the observer blind to {sensor} stays quiet, which points at the {sensor} sensor")
