@@ -32,6 +32,17 @@ MIN_HOURS_WARNING = 0.5
 MAPPED_FLOOR = 2.0
 
 
+def floor_for(rname: str, norm: ChannelNorm) -> float:
+    """The least threshold, as a multiple of the largest healthy excursion seen in training.
+
+    A mapped residual's tail is the rare fast transients the map leaves, few in a few minutes of
+    training; the kinematic residual's, the abrupt stops and breakaways of a sticking piston, where
+    the accelerometer's low-pass is not the pure delay the filter assumes (engine.kinematic): both
+    never below MAPPED_FLOOR x the largest seen. On rig f1 a fresh closed-loop healthy log took the
+    kinematic residual to 0.93 x a threshold set at 1.25 x (BENCHMARKS.md, "The kinematic residual")."""
+    return MAPPED_FLOOR if norm.error_map is not None or rname == KINEMATIC else 1.25
+
+
 def threshold_firmness(peaks, x_logs, hours: float, per_statistic_hours: float, norms, shape_for) -> str | None:
     """How firm the thresholds are: each recalibrated on either half of the healthy logs (the
     even and the odd ones, or each log's two halves when there is one); the largest relative
@@ -53,7 +64,7 @@ def threshold_firmness(peaks, x_logs, hours: float, per_statistic_hours: float, 
             if not len(pk):
                 continue
             h_half = calibrate_threshold(pk, hours / 2, per_statistic_hours, max_shape=shape_for(rname),
-                                         floor=MAPPED_FLOOR if norms[rname].error_map is not None else 1.25)
+                                         floor=floor_for(rname, norms[rname]))
             h = norms[rname].threshold(kind)
             change = abs(h_half - h) / h
             if change > worst:
@@ -257,10 +268,8 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         return evaluate.MAX_TAIL_SHAPE if max_tail_shape is None else max_tail_shape
 
     for (rname, kind), chunks in peaks.items():
-        # A mapped residual's tail is the rare fast transients the map leaves, few in a few
-        # minutes of training: its threshold never goes below MAPPED_FLOOR x the largest seen.
         h = calibrate_threshold(np.concatenate(chunks), hours, per_statistic_hours, max_shape=shape_for(rname),
-                                floor=MAPPED_FLOOR if rname in maps else 1.25)
+                                floor=floor_for(rname, norms[rname]))
         setattr(norms[rname], f"h_{kind}", h)
     firmness = threshold_firmness(peaks, x_logs, hours, per_statistic_hours, norms, shape_for)
     if firmness is not None:
