@@ -111,8 +111,8 @@ def choose_acceleration_lag(rig: Rig, logs: Iterable[tuple[str, ActuatorLog, flo
     residual of the healthy logs most likely, and that lag; None where no log has both position
     and acceleration. An accelerometer reports late by its bandwidth (two poles at 300 Hz: 1 ms),
     and at 1 kHz a millisecond of lag leaves the double integral a position error proportional to
-    the speed: on the independent plants the kinematic residual's lag-one correlation went from
-    0.60 to -0.01 with the lag chosen (engine.kinematic)."""
+    the speed: on the independent plant f1 the kinematic residual's lag-one correlation went from
+    0.38 with no lag to -0.01 with the lag chosen (benchmarks/kinematic_lag.py)."""
     from .kinematic import LAGS_S, KinematicResidual, log_likelihood
 
     model = ActuatorModel(rig)
