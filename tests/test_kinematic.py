@@ -132,7 +132,7 @@ def test_sensor_faults_cross_it_and_are_isolated_to_its_sensors(calibrated, faul
     rig, _ = calibrated
     diag = Diagnoser(rig, load_rules(), keep_traces=True)
     res = diag.diagnose_actuator(_act("track", 7, 12.0, fault), "x")
-    assert res.status == "faulty"
+    assert res.status == "faulty" and res.generators[:2] == ["kalman", "kinematic"]
     f = res.faults[0]
     assert (f.cls, f.component, f.kind) == ("sensor", component, kind)
     assert 5.0 <= f.detected_s < 6.5

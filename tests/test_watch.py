@@ -306,3 +306,33 @@ def test_the_dashboard_shows_each_actuators_state_rate_and_a_stale_warning():
     assert "STALE: no data for 10 s" in out and "samples 2,000" in out and "a note" in out
     assert dash.due() and not dash.due()  # at most MAX_REFRESH_HZ frames a second
     assert MAX_REFRESH_HZ <= 10
+
+
+def test_rows_waiting_in_the_queue_are_processed_before_the_idle_exit():
+    """--exit-after-idle counts from the last arrival, but rows that arrived in time and still wait
+    (the loop was held by an isolation, or here takes one queue item at a time) are not lost."""
+    log = read_log(SAMPLES / "healthy_track.csv")
+    act = next(iter(log.actuators.values()))
+    layout = parse_frame_option(",".join(["time[s]"] + list(act.signals)),
+                                {"valve_null_V": log.metadata.get("valve_null_V", "")})
+    frames = np.column_stack([log.time_s] + list(act.signals.values()))[:2000]
+    sink = Sink()
+    sink.header(layout)
+    for a in range(0, len(frames), 100):
+        sink.rows(frames[a:a + 100])
+    time.sleep(0.3)  # every row arrived 0.3 s ago: idle from the start
+
+    class Queued:  # the rows are already in the sink's queue, as a source thread leaves them
+        stop = threading.Event()
+
+        def start(self):
+            pass
+
+        def close(self):
+            pass
+
+    session = _session()
+    r = Collecting(session, sink, Queued(), stale_after=60.0, exit_after_idle=0.1)
+    r.DRAIN = 1
+    r.run()
+    assert session.count.rows == len(frames)

@@ -520,7 +520,7 @@ class Monitor:
             res.notes.append(f"the filter restarted after {self.n_gaps} time gap(s), the first at "
                              f"{self.gaps[0][0]:.3f}-{self.gaps[0][1]:.3f} s")
         if self.started:
-            res.generators = [self.stage.gen.name]
+            res.generators = [self.stage.gen.name] + (["kinematic"] if self.stage.kin is not None else [])
             if self.isolated:
                 from .bank import ObserverBank
                 from .parity import ParityResidual

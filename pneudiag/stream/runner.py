@@ -110,7 +110,10 @@ class Runner:
                 self.stale_said = True
                 self.emit({"event": "stale", "t": None, "seconds_without_data": round(idle, 1)})
                 self.message(f"stale stream: no data for {idle:.0f} s")
-            if self.exit_after_idle is not None and c.last_arrival is not None and idle > self.exit_after_idle:
+            # idle means nothing waiting either: a long isolation can hold the loop past the idle time
+            # while the source's last rows sit in the queue (they arrived in time and are processed)
+            if (self.exit_after_idle is not None and c.last_arrival is not None and idle > self.exit_after_idle
+                    and not q.qsize()):
                 done = True
             self.tick()
             if done:
