@@ -20,6 +20,8 @@ from pneudiag.model.params import Rig
 from pneudiag.sim.faultspec import parse_fault
 from pneudiag.sim.simulate import DEFAULT_CHANNELS, SimConfig, simulate
 
+from holes import with_holes
+
 RIG = Rig()
 PLANT = replace(RIG, valve=replace(RIG.valve, critical_pressure_ratio=0.3, spool_time_constant_s=0.008))
 
@@ -38,13 +40,7 @@ def _log(rig, faults=(), profile="track", duration=10.0, seed=3, **kw):
 
 def _holes(log):
     """A 50-sample hole in time (a gap), a missing pressure stretch, missing rows, a repeated stretch."""
-    name, channels, t, sig = log
-    keep = np.ones(len(t), bool)
-    keep[2000:2050] = False
-    t, sig = t[keep], {k: v[keep] for k, v in sig.items()}
-    sig["pressure_n"][3000:3010] = np.nan
-    for v in sig.values():
-        v[3500:3505] = np.nan
+    name, channels, t, sig = with_holes(log)
     order = np.r_[np.arange(4200), np.arange(4150, 4200), np.arange(4200, len(t))]  # 50 samples again: out of order
     return name, channels, t[order], {k: v[order] for k, v in sig.items()}
 

@@ -17,6 +17,8 @@ from pneudiag.model.params import Rig
 from pneudiag.sim.faultspec import parse_fault
 from pneudiag.sim.simulate import SimConfig, simulate
 
+from holes import with_holes
+
 
 @pytest.fixture(scope="module")
 def diagnoser():
@@ -33,14 +35,7 @@ def _log(fault: str | None, profile="square", duration=10.0, seed=3, **kw):
 @pytest.fixture(scope="module")
 def faulty_log_with_gap():
     """A leak at 6 s; a 50-sample hole in time at 2 s, a missing pressure stretch, a missing row."""
-    name, channels, t, sig = _log("leakage/chamber_p/external:0.085mm^2@6")
-    keep = np.ones(len(t), bool)
-    keep[2000:2050] = False
-    t, sig = t[keep], {k: v[keep] for k, v in sig.items()}
-    sig["pressure_n"][3000:3010] = np.nan
-    for v in sig.values():
-        v[3500:3505] = np.nan
-    return name, channels, t, sig
+    return with_holes(_log("leakage/chamber_p/external:0.085mm^2@6"))
 
 
 @pytest.fixture(scope="module")
