@@ -39,8 +39,8 @@ Mechanics: M a = p_p A_p - p_n A_n - p_atm (A_p - A_n) + F_load + F_stop - F_fri
 Spool: second order, s'' = w_n^2 (u - s) - 2 zeta w_n s', held inside its travel (-1..1);
   u the normalised command (command - null) / half range, saturated at +-1.
 
-Accelerometer: the kinematic acceleration through two first-order low-passes at its
-bandwidth, updated every substep. Every sensor: gain, offset, noise, clipping to its range
+Accelerometer: the kinematic acceleration (the velocity's change over each substep) through
+two first-order low-passes at its bandwidth, updated every substep. Every sensor: gain, offset, noise, clipping to its range
 and ADC quantisation, sampled and held at the log rate.
 """
 
@@ -268,7 +268,13 @@ def run(y0, P, dt, substeps, closed, drive, ctrl, null_shift, spool_stuck, F_seq
         command[j] = u
         un = min(max((u - null_true - null_shift[j]) / half, -1.0), 1.0)
         for _ in range(substeps):
-            acc = rk4(y, un, spool_stuck[j], P, F, h, k)
+            v0 = y[V]
+            rk4(y, un, spool_stuck[j], P, F, h, k)
+            # What the accelerometer senses is the velocity's change over the substep. Not the
+            # RK4 first stage's derivative: at the edge of the Karnopp stick band that stage
+            # chatters (sliding friction's full deceleration) while the velocity holds still,
+            # and a stuck piston read -3.5 m/s^2 for 17 ms (rig f1, a healthy log).
+            acc = (y[V] - v0) / h
             a1 += alpha * (acc - a1)
             a2 += alpha * (a1 - a2)
     return meas, command, states
