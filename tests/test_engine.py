@@ -160,6 +160,28 @@ def test_threshold_extrapolation_matches_an_exponential_tail():
     assert len(excursion_peaks(np.array([0, 1, 2, 0, 0, 3, 0.0]))) == 2
 
 
+def test_no_threshold_lets_a_burst_of_three_wild_samples_alarm():
+    # 3 min of training may hold only 1-2-sample bursts (a command step's spool lag): the
+    # threshold is still what 4 clipped samples add, so a 3-sample burst of a fresh healthy log
+    # does not alarm, while an abrupt fault that lasts crosses on its 5th sample.
+    from pneudiag.engine.evaluate import CLIP, K_MEAN, K_VAR, MIN_ALARM_SAMPLES, min_threshold
+
+    small = np.array([0.5, 1.0, 2.0, 3.0])
+    h_up = calibrate_threshold(small, hours=1.0, kind="up")
+    h_var = calibrate_threshold(small, hours=1.0, kind="var")
+    assert h_up == pytest.approx(MIN_ALARM_SAMPLES * (CLIP - K_MEAN)) == min_threshold("down")
+    assert h_var == pytest.approx(MIN_ALARM_SAMPLES * (CLIP**2 - 1 - K_VAR))
+    assert calibrate_threshold(np.zeros(0), hours=0.0, kind="var") == h_var
+    x = np.zeros(200)
+    x[50:53] = 40.0  # a 3-sample burst, each clipped to CLIP
+    g, _ = cusum_run(x, np.zeros(200, dtype=bool), K_MEAN, K_VAR, np.zeros(3))
+    assert g[:, 0].max() < h_up and g[:, 2].max() < h_var
+    x[120:] = 40.0  # a fault that lasts
+    g, _ = cusum_run(x, np.zeros(200, dtype=bool), K_MEAN, K_VAR, np.zeros(3))
+    assert first_alarm(g[:, 0], h_up)[1] == 120 + MIN_ALARM_SAMPLES
+    assert first_alarm(g[:, 2], h_var)[1] == 120 + MIN_ALARM_SAMPLES
+
+
 def test_a_heavy_tail_is_fitted_and_raises_the_threshold_above_the_exponential_one():
     # Generalised Pareto peaks (shape 0.3, scale 2): the fitted shape comes back, and the
     # threshold is the GPD return level, far above what an exponential tail would give.

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from pneudiag.engine.calibrate import calibrate, choose_acceleration_lag
+from pneudiag.engine.evaluate import min_threshold
 from pneudiag.engine.kinematic import NAME, KinematicResidual
 from pneudiag.engine.monitor import Monitor
 from pneudiag.engine.pipeline import Diagnoser, prepare
@@ -114,8 +115,9 @@ def test_calibration_learns_it(calibrated):
     assert rig.calibration["kinematic"] is True
     n = rig.calibration["residuals"][NAME]
     assert abs(n["mean"]) < 0.05 and 0.9 < n["std"] < 1.1
-    # white: thresholds near a white residual's, not the 10^2-10^4 of model error
-    assert 10 < n["h_up"] < 40 and 10 < n["h_down"] < 40 and 20 < n["h_var"] < 80
+    # white: thresholds near a white residual's (the variance's at its floor, what 4 clipped
+    # samples add), not the 10^2-10^4 of model error
+    assert 10 < n["h_up"] < 40 and 10 < n["h_down"] < 40 and min_threshold("var") <= n["h_var"] < 200
 
 
 def _peak(res, kind=None) -> float:

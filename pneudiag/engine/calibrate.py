@@ -64,7 +64,7 @@ def threshold_firmness(peaks, x_logs, hours: float, per_statistic_hours: float, 
             if not len(pk):
                 continue
             h_half = calibrate_threshold(pk, hours / 2, per_statistic_hours, max_shape=shape_for(rname),
-                                         floor=floor_for(rname, norms[rname]))
+                                         floor=floor_for(rname, norms[rname]), kind=kind)
             h = norms[rname].threshold(kind)
             change = abs(h_half - h) / h
             if change > worst:
@@ -269,7 +269,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
 
     for (rname, kind), chunks in peaks.items():
         h = calibrate_threshold(np.concatenate(chunks), hours, per_statistic_hours, max_shape=shape_for(rname),
-                                floor=floor_for(rname, norms[rname]))
+                                floor=floor_for(rname, norms[rname]), kind=kind)
         setattr(norms[rname], f"h_{kind}", h)
     firmness = threshold_firmness(peaks, x_logs, hours, per_statistic_hours, norms, shape_for)
     if firmness is not None:

@@ -21,7 +21,10 @@ The shape is kept in [0, 0.5]: never a lighter tail than the exponential (the ta
 i.i.d. CUSUM's peaks), heavier where the data say so (a residual whose model error comes
 in bursts, such as fast transients, has a heavy tail, and an exponential fitted to it
 puts the threshold too low). The threshold never goes below 1.25 x the largest peak
-seen on healthy data.
+seen on healthy data, nor below what MIN_ALARM_SAMPLES clipped samples add (``min_threshold``):
+a healthy residual's rare bursts (a command step the spool's lag smears, a piston that
+sticks) last a few samples, and a burst one sample longer than 3 min of training held must not
+alarm; an abrupt fault lasts, and pays at most those few samples of delay.
 """
 
 from __future__ import annotations
@@ -40,6 +43,11 @@ CLIP = 6.0  # cusum_run's clip: the most one sample adds is CLIP - k (mean), CLI
 KINDS = ("up", "down", "var")
 DEFAULT_FALSE_ALARM_HOURS = 100.0
 MIN_THRESHOLD = 8.0
+# No alarm from fewer wild samples than this. On the foreign plants (benchmarks/foreign) the
+# thresholds that 3 min of healthy logs gave were as low as 2.1 clipped samples (rig f3's
+# pressure variance statistics, set at a command step's 2-sample burst) and 3.0 (f1's kinematic
+# residual); fresh healthy logs took both past them with bursts of 3 (BENCHMARKS.md).
+MIN_ALARM_SAMPLES = 4
 
 
 @njit(cache=True)
@@ -125,11 +133,19 @@ def tail_fit(exceedances: np.ndarray, max_shape: float = MAX_TAIL_SHAPE) -> tupl
     return float(xi), max(float(sigma), 1e-3)
 
 
+def min_threshold(kind: str) -> float:
+    """The lowest threshold of a statistic of ``kind``: what MIN_ALARM_SAMPLES samples clipped at
+    +-CLIP add to it (CLIP - k a mean CUSUM, CLIP^2 - 1 - k_v the variance CUSUM)."""
+    per_sample = CLIP * CLIP - 1.0 - K_VAR if kind == "var" else CLIP - K_MEAN
+    return max(MIN_ALARM_SAMPLES * per_sample, MIN_THRESHOLD)
+
+
 def calibrate_threshold(peaks: np.ndarray, hours: float, false_alarm_hours: float = DEFAULT_FALSE_ALARM_HOURS,
-                        max_shape: float = MAX_TAIL_SHAPE, floor: float = 1.25) -> float:
-    """The threshold giving one false alarm per ``false_alarm_hours`` (see the module docstring)."""
+                        max_shape: float = MAX_TAIL_SHAPE, floor: float = 1.25, kind: str = "up") -> float:
+    """The threshold giving one false alarm per ``false_alarm_hours`` for a statistic of ``kind``
+    (see the module docstring)."""
     if hours <= 0 or len(peaks) == 0:
-        return MIN_THRESHOLD
+        return min_threshold(kind)
     peaks = np.sort(peaks)
     n_tail = min(max(TAIL_MIN, int(TAIL_FRACTION * len(peaks))), len(peaks))
     tail = peaks[-n_tail:]
@@ -138,7 +154,7 @@ def calibrate_threshold(peaks: np.ndarray, hours: float, false_alarm_hours: floa
     # return level: the u + x passed once per false_alarm_hours, given n_tail / hours pass u
     ratio = max(n_tail / hours * false_alarm_hours, 1.0)
     h = u + (sigma * math.log(ratio) if xi == 0.0 else sigma / xi * (ratio**xi - 1.0))
-    return float(max(h, floor * peaks[-1], MIN_THRESHOLD))
+    return float(max(h, floor * peaks[-1], min_threshold(kind)))
 
 
 def first_alarm(stat: np.ndarray, h: float) -> tuple[int, int] | None:
