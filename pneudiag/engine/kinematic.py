@@ -3,7 +3,7 @@
 No flow, force or friction law enters it, so the model error that makes the Kalman residuals
 coloured on a real rig (a valve, air or friction the fitted model does not share) cannot reach
 it: what is left is the two sensors' noise, their ADC steps and the accelerometer's own lag.
-On three of the benchmark's five independent plants it is white once that lag is known
+On four of the benchmark's five independent plants it is white once that lag is known
 (innovations' std 0.99-1.00, lag-one correlation -0.01-0.00; benchmarks/kinematic_lag.py), where
 the Kalman filter's acceleration residual needs thresholds of 10^4-10^5. A gain, bias, stuck or noisy accelerometer, and a
 jump, stuck or noisy position reading, break it; a leak, a valve or a friction fault does not.
@@ -40,9 +40,9 @@ RING = 8  # readings held: behind + 2 at most
 # The reading's error per unit of its change over a step, as a standard deviation: a pure delay
 # is not the sensor's low-pass where the acceleration changes abruptly (a piston that sticks,
 # a breakaway). The healthy training logs barely hold such events, so the likelihood does not
-# choose it; on fresh healthy logs (4 x 120 s) kappa 1 brought the largest CUSUM peaks from 48
-# (mean) and 104 (variance) to 16 and 31 on rig f1, from 295 and 2517 to 134 and 940 on f3, and
-# changed the other three rigs little (benchmarks/kinematic_lag.py, with the lag `fit` chooses).
+# choose it; on fresh healthy logs (8 x 120 s) kappa 1 brought the largest CUSUM peaks (mean)
+# from 12 to 10 on rig f1, from 15 to 9 on f3, from 16 to 10 on f5, and left the variance
+# statistics' as they were (benchmarks/kinematic_lag.py, with the lag `fit` chooses).
 KAPPA = 1.0
 
 
