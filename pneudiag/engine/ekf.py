@@ -310,43 +310,74 @@ def _run_general(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, hyp_
             Pk[3, 3] += reversal_variance(v0, z[3], P, F, h, z[0] + z[1])
 
 
+NOMINAL_WORK = 349  # the floats _run_nominal takes from its work buffer, the plant-fault vector's copy aside
+
+
+@njit(cache=True, inline="always")
+def _take(W, o, k):
+    """W[o:o+k] and the next offset (a view: no allocation)."""
+    return W[o: o + k], o + k
+
+
+@njit(cache=True, inline="always")
+def _take2(W, o, rows, cols):
+    return W[o: o + rows * cols].reshape((rows, cols)), o + rows * cols
+
+
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _run_nominal(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, innov, svar, nis, loglik, zs, z, Pk):
+def _run_nominal(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, innov, svar, nis, loglik, zs, z, Pk, W):
     """The five-state filter without a hypothesis: `_run_general`'s steps with fixed sizes,
     H's unit rows as indices, lpv.continuous and lpv.discretise written out around the
     Jacobian and expm_phi_apply5 (the unit ratios s_j / s_i precomputed).
 
     Arithmetic flags: FMA contraction, and the numpy error model (a division by zero gives
     inf/NaN instead of raising, as nowhere here divides by a zero a valid rig can produce);
-    neither changes how NaN (a missing sample) propagates or is tested."""
+    neither changes how NaN (a missing sample) propagates or is tested.
+
+    W (NOMINAL_WORK + len(F0_rig),): the loop's work arrays, all taken from it (a streaming
+    caller keeps one between calls: engine.fastpath's one-sample push would otherwise spend
+    more time allocating them than filtering)."""
     n = Y.shape[0]
     has_supply = supply.shape[0] > 0
     want_loglik = loglik.shape[0] > 0
-    # this sample's plant-fault vector: the measured supply enters as a drop (else the rig's, untouched)
-    F0 = F0_rig.copy() if has_supply else F0_rig
-    A4 = np.empty((4, 4))
-    dfds = np.empty(4)
-    f4 = np.empty(4)
-    Ad = np.empty((NZ, NZ))
-    zp = np.empty(NZ)
-    H1 = np.zeros((1, NZ))  # the acceleration's row of H
+    A4, o = _take2(W, 0, 4, 4)
+    dfds, o = _take(W, o, 4)
+    f4, o = _take(W, o, 4)
+    Ad, o = _take2(W, o, NZ, NZ)
+    zp, o = _take(W, o, NZ)
+    H1, o = _take2(W, o, 1, NZ)  # the acceleration's row of H
+    H1[0, :] = 0.0
     hacc = H1[0]
-    ph = np.empty(NZ)
-    tmp = np.empty((NZ, NZ))
-    M = np.empty((NZ, NZ))
-    E = np.empty((NZ, NZ))
-    X, X2, X3, X4, B = np.empty((NZ, NZ)), np.empty((NZ, NZ)), np.empty((NZ, NZ)), np.empty((NZ, NZ)), np.empty((NZ, NZ))
-    g, gx, g2, g3, g4, b = np.empty(NZ), np.empty(NZ), np.empty(NZ), np.empty(NZ), np.empty(NZ), np.empty(NZ)
+    ph, o = _take(W, o, NZ)
+    tmp, o = _take2(W, o, NZ, NZ)
+    M, o = _take2(W, o, NZ, NZ)
+    E, o = _take2(W, o, NZ, NZ)
+    X, o = _take2(W, o, NZ, NZ)
+    X2, o = _take2(W, o, NZ, NZ)
+    X3, o = _take2(W, o, NZ, NZ)
+    X4, o = _take2(W, o, NZ, NZ)
+    B, o = _take2(W, o, NZ, NZ)
+    g, o = _take(W, o, NZ)
+    gx, o = _take(W, o, NZ)
+    g2, o = _take(W, o, NZ)
+    g3, o = _take(W, o, NZ)
+    g4, o = _take(W, o, NZ)
+    b, o = _take(W, o, NZ)
     # M = A dt in scaled units, and back: M_ij = A_ij dt s_j / s_i
-    R = np.empty((NZ, NZ))
-    Ri = np.empty((NZ, NZ))
+    R, o = _take2(W, o, NZ, NZ)
+    Ri, o = _take2(W, o, NZ, NZ)
+    qk, o = _take(W, o, NZ)
+    # this sample's plant-fault vector: the measured supply enters as a drop (else the rig's, untouched)
+    F0 = F0_rig
+    if has_supply:
+        F0, o = _take(W, o, F0_rig.shape[0])
+        F0[:] = F0_rig
     for i in range(NZ):
         for j in range(NZ):
             R[i, j] = scale[j] / scale[i] * dt
             Ri[i, j] = scale[i] / scale[j]
     unit = (2, 0, 1)  # the state each of position, pressure_p, pressure_n measures
     rel_p, rel_a = _relative_errors(q, NZ)
-    qk = np.empty(NZ)
     ra = r[3]
     for k in range(n):
         if has_supply:
@@ -520,17 +551,33 @@ def ekf_run_inputs(u_open, supply, Y, used, mask, P, F0, q, r, z0, P0, dt, scale
     """
     n = Y.shape[0]
     nz = z0.shape[0]
-    innov = np.full((n, 4), np.nan)
-    svar = np.full((n, 4), np.nan)
-    nis = np.zeros(n)
     nominal = nz == NZ and hyp_kind == HYP_NONE
-    loglik = np.zeros(n if likelihood or not nominal else 0)
+    innov = np.empty((n, 4))
+    svar = np.empty((n, 4))
+    nis = np.empty(n)
+    loglik = np.empty(n if likelihood or not nominal else 0)
     zs = np.empty((n, nz))
     z = z0.copy()
     Pk = P0.copy()
-    if nominal:
-        _run_nominal(u_open, supply, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis, loglik, zs, z, Pk)
+    W = np.empty(NOMINAL_WORK + F0.shape[0] if nominal else 0)
+    ekf_run_into(u_open, supply, Y, used, mask, P, F0, q, r, z, Pk, dt, scale, hyp_kind, hyp_index, half_range,
+                 innov, svar, nis, loglik, zs, W)
+    return innov, svar, nis, loglik, zs, z, Pk
+
+
+@njit(cache=True, nogil=True)
+def ekf_run_into(u_open, supply, Y, used, mask, P, F0, q, r, z, Pk, dt, scale, hyp_kind, hyp_index, half_range,
+                 innov, svar, nis, loglik, zs, W):
+    """`ekf_run_inputs` into arrays the caller keeps (engine.fastpath: none allocated per push):
+    (z, Pk) advanced in place; innov, svar (n, 4), nis (n,), loglik (n,) or (0,) for none, and
+    zs (n, len(z)) written; W the nominal filter's work (NOMINAL_WORK + len(F0); any other
+    filter allocates its own)."""
+    innov.fill(np.nan)
+    svar.fill(np.nan)
+    nis.fill(0.0)
+    loglik.fill(0.0)
+    if z.shape[0] == NZ and hyp_kind == HYP_NONE:
+        _run_nominal(u_open, supply, Y, used, mask, P, F0, q, r, dt, scale, innov, svar, nis, loglik, zs, z, Pk, W)
     else:
         _run_general(u_open, supply, Y, used, mask, P, F0, q, r, dt, scale, hyp_kind, hyp_index, half_range,
                      innov, svar, nis, loglik, zs, z, Pk)
-    return innov, svar, nis, loglik, zs, z, Pk
