@@ -58,10 +58,18 @@ def cusum_run(x, mask, k_mean, k_var, g0, clip=CLIP):
     transient the model gets slightly wrong) adds at most clip - k; an abrupt fault, tens of
     sigma and lasting, still crosses a threshold within a few samples.
     """
-    n = x.shape[0]
-    out = np.empty((n, 3))
-    gp, gm, gv = g0[0], g0[1], g0[2]
-    for i in range(n):
+    out = np.empty((x.shape[0], 3))
+    g = np.empty(3)
+    g[0], g[1], g[2] = g0[0], g0[1], g0[2]
+    cusum_into(x, mask, k_mean, k_var, g, clip, out)
+    return out, g
+
+
+@njit(cache=True)
+def cusum_into(x, mask, k_mean, k_var, g, clip, out):
+    """`cusum_run` into out (n, 3) from state g (3,), which it leaves at the last state (no allocation)."""
+    gp, gm, gv = g[0], g[1], g[2]
+    for i in range(x.shape[0]):
         xi = min(max(x[i], -clip), clip)  # Huber-style: one wild sample cannot raise an alarm alone
         if not mask[i] and np.isfinite(x[i]):
             gp = max(0.0, gp + xi - k_mean)
@@ -70,7 +78,7 @@ def cusum_run(x, mask, k_mean, k_var, g0, clip=CLIP):
         out[i, 0] = gp
         out[i, 1] = gm
         out[i, 2] = gv
-    return out, np.array([gp, gm, gv])
+    g[0], g[1], g[2] = gp, gm, gv
 
 
 @dataclass

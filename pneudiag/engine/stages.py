@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from . import evaluate
-from .evaluate import K_MEAN, K_VAR, KINDS, cusum_run
+from .evaluate import K_MEAN, K_VAR, KINDS, cusum_into
 
 END_STOP_MARGIN_M = 1e-3  # closer than this to an end is contact: the model's stops are idealised
 END_STOP_DILATE_S = 0.05
@@ -40,9 +40,16 @@ def _contact_causal(x, stroke, dt, hold, state):
     an end counts as contact only if the position got there by moving, not by jumping (a
     dropout reading zero is no contact); NaN readings are never near an end.
     """
+    contact = np.empty(x.shape[0], dtype=np.bool_)
+    held = np.empty(x.shape[0], dtype=np.bool_)
+    _contact_causal_into(x, stroke, dt, hold, state, contact, held)
+    return contact, held
+
+
+@njit(cache=True)
+def _contact_causal_into(x, stroke, dt, hold, state, contact, held):
+    """`_contact_causal` into contact and held (n,) (no allocation)."""
     n = x.shape[0]
-    contact = np.zeros(n, dtype=np.bool_)
-    held = np.zeros(n, dtype=np.bool_)
     prev, prev_near, moved, since = state[0], state[1] > 0.5, state[2] > 0.5, state[3]
     lim = MAX_PISTON_SPEED_M_PER_S * dt
     for i in range(n):
@@ -59,7 +66,6 @@ def _contact_causal(x, stroke, dt, hold, state):
         held[i] = since <= hold
         prev, prev_near = xi, near
     state[0], state[1], state[2], state[3] = prev, 1.0 if prev_near else 0.0, 1.0 if moved else 0.0, since
-    return contact, held
 
 
 COUNT_KEYS = ("filter start-up", "end-stop contact", "missing samples", "time gap")  # CausalMask.counts
@@ -75,8 +81,18 @@ def causal_mask(t, x, Y, stroke, dt, hold, state, clock, counts):
     in end-stop contact and its hold (_contact_causal), and where no sensor reads (all NaN);
     each is counted under the first of these reasons that applies.
     """
+    mask = np.empty(t.shape[0], dtype=np.bool_)
+    contact = np.empty(x.shape[0], dtype=np.bool_)
+    held = np.empty(x.shape[0], dtype=np.bool_)
+    causal_mask_into(t, x, Y, stroke, dt, hold, state, clock, counts, mask, contact, held)
+    return mask
+
+
+@njit(cache=True)
+def causal_mask_into(t, x, Y, stroke, dt, hold, state, clock, counts, mask, contact, held):
+    """`causal_mask` into mask (n,), with contact and held (n,; empty when x is) its work arrays
+    (engine.fastpath keeps them between pushes: no allocation)."""
     n = t.shape[0]
-    mask = np.empty(n, dtype=np.bool_)
     n_warm = 0
     for i in range(n):
         w = t[i] - clock[0] < WARMUP_S
@@ -88,7 +104,7 @@ def causal_mask(t, x, Y, stroke, dt, hold, state, clock, counts):
     if restarted and n_warm < n:
         clock[1] = 0.0
     if x.shape[0] > 0:
-        _, held = _contact_causal(x, stroke, dt, hold, state)
+        _contact_causal_into(x, stroke, dt, hold, state, contact, held)
         for i in range(n):
             if held[i] and not mask[i]:
                 counts[1] += 1
@@ -102,7 +118,6 @@ def causal_mask(t, x, Y, stroke, dt, hold, state, clock, counts):
         if gap and not mask[i]:
             counts[2] += 1
             mask[i] = True
-    return mask
 
 
 class CausalMask:
@@ -234,7 +249,7 @@ class ResidualStage:
 
 @njit(cache=True)
 def _cusum_block(x, mask, k_mean, k_var, g, h, last_zero, fired, k0, keep, clip):
-    """cusum_run over every residual column from state g (m, 3); first crossings since re-arm.
+    """evaluate.cusum_run over every residual column from state g (m, 3); first crossings since re-arm.
 
     last_zero (m, 3): absolute index of the latest sample each statistic was <= 0 (-1: none
     yet); fired (m, 3): crossed since re-arm. Returns the crossings (m, 3, 2) as absolute
@@ -242,11 +257,22 @@ def _cusum_block(x, mask, k_mean, k_var, g, h, last_zero, fired, k0, keep, clip)
     statistics (n, m, 3) when ``keep`` (for plots).
     """
     n, m = x.shape
-    cross = np.full((m, 3, 2), -1, dtype=np.int64)
-    peak = np.zeros((m, 3))
+    cross = np.empty((m, 3, 2), dtype=np.int64)
+    peak = np.empty((m, 3))
     stats = np.empty((n if keep else 0, m, 3))
+    _cusum_block_into(x, mask, k_mean, k_var, g, h, last_zero, fired, k0, keep, clip, cross, peak, stats,
+                      np.empty((n, 3)))
+    return cross, peak, stats
+
+
+@njit(cache=True)
+def _cusum_block_into(x, mask, k_mean, k_var, g, h, last_zero, fired, k0, keep, clip, cross, peak, stats, out):
+    """`_cusum_block` into cross, peak, stats and the work array out (n, 3) (engine.fastpath
+    keeps them between pushes: no allocation)."""
+    n, m = x.shape
+    cross.fill(-1)
     for j in range(m):
-        out, gj = cusum_run(x[:, j], mask, k_mean, k_var, g[j].copy(), clip)
+        cusum_into(x[:, j], mask, k_mean, k_var, g[j], clip, out)  # g[j]: a view, left at the last state
         for i in range(3):
             lz = last_zero[j, i]
             hi = h[j, i]
@@ -265,8 +291,6 @@ def _cusum_block(x, mask, k_mean, k_var, g, h, last_zero, fired, k0, keep, clip)
                     stats[k, j, i] = s
             last_zero[j, i] = lz
             peak[j, i] = pk / hi
-        g[j, :] = gj
-    return cross, peak, stats
 
 
 class CusumStage:
