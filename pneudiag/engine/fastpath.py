@@ -9,13 +9,13 @@ all in order on the stages' own state arrays (updated in place, which is what ke
 interchangeable at any push):
 
     engine_arrays           u = clip((valve_cmd - null) / half_range, -1, 1), Y in lpv.SENSORS order
-    CausalMask.push         stages.causal_mask (start-up, end-stop contact and its hold, missing)
+    CausalMask.push         stages.causal_mask_into (start-up, end-stop contact and its hold, missing)
     Plausibility.push       stages.plausibility_counts
-    ResidualStage           ekf.ekf_run_inputs from (z, P), then modelerror.normalise_whiten (a
+    ResidualStage           ekf.ekf_run_into from (z, P), then modelerror.normalise_whiten (a
                             calibration with a model-error map) or Diagnoser.normalise's
                             x = (e / sqrt(S) - mean) / std
     History.append          the ring buffer's rows (end + i) mod cap
-    Monitor._cusum          stages._cusum_block, the peak ratios since the last snapshot
+    Monitor._cusum          stages._cusum_block_into, the peak ratios since the last snapshot
 
 A latched monitor (every statistic latched, or the model mismatch) runs the same step without
 the CUSUMs, as the stages do. Whenever it cannot decide alone it says so and the Python path
@@ -23,7 +23,9 @@ takes over from the same state:
 before touching anything, if a sample is out of order or starts a time gap (code NOT_HANDLED);
 after the step, if a statistic crossed its threshold (code CROSSED): the Monitor then opens the
 episode from the crossings this step found (Monitor._evaluate), as its own CUSUM call would have.
-The results are the same number for number (tests/test_fastpath.py).
+The results are the same number for number (tests/test_fastpath.py). The kernels' work arrays
+persist in the arena too (work_sizes), so a push allocates nothing (modelerror.normalise_whiten
+aside, with a model-error map).
 
 Calling numba costs ~0.1 us per argument, and the step reads ~45 arrays: so the state of a
 monitor (and of all the monitors of a `watch` session: ``Arena``) lives in three flat buffers
@@ -38,13 +40,13 @@ import math
 import numpy as np
 from numba import njit
 
-from .ekf import ekf_run_inputs
+from .ekf import NOMINAL_WORK, _take, _take2, ekf_run_into
 from .kinematic import kinematic_run
 from . import evaluate
 from .evaluate import K_MEAN, K_VAR
 from .modelerror import normalise_whiten
 from .monitor import ARMED, GAP_FACTOR
-from .stages import _cusum_block, causal_mask, plausibility_counts
+from .stages import _cusum_block_into, causal_mask_into, plausibility_counts
 
 NOT_HANDLED, DONE, CROSSED = -1, 0, 1
 GO_NOT, GO_ARMED, GO_LATCHED = 0, 1, 2  # frame_step's go: what each monitor's state lets the step do
@@ -57,16 +59,16 @@ C_NULL, C_HALF, C_PATM, C_STROKE, C_DT, C_HOLD, C_GAP, C_KMEAN, C_KVAR, C_WHITEN
 # each slot's (offset, length), then the dimensions D_*.
 F_SLOTS = ("const", "params", "F", "q", "r", "scale", "mean", "std", "beta", "gamma", "ar", "sd", "lo", "hi", "h",
            "mstate", "clock", "pl_max", "pl_min", "z", "P", "whist", "ht", "hu", "hY", "hzs", "hsupply", "g", "peak",
-           "times", "xout", "kconst", "kst", "kP", "kxr", "kar")
+           "times", "xout", "kconst", "kst", "kP", "kxr", "kar", "work")
 I_SLOTS = ("cols_used", "mcounts", "pl_n", "pl_low", "wcounts", "hend", "last_zero", "count", "crossout", "handled")
-B_SLOTS = ("used", "active", "hmask", "fired", "maskout", "krm")
+B_SLOTS = ("used", "active", "hmask", "fired", "maskout", "krm", "bwork")
 (FS_CONST, FS_PARAMS, FS_F, FS_Q, FS_R, FS_SCALE, FS_MEAN, FS_STD, FS_BETA, FS_GAMMA, FS_AR, FS_SD, FS_LO, FS_HI, FS_H,
  FS_MSTATE, FS_CLOCK, FS_PLMAX, FS_PLMIN, FS_Z, FS_P, FS_WHIST, FS_HT, FS_HU, FS_HY, FS_HZS, FS_HSUPPLY, FS_G, FS_PEAK,
- FS_TIMES, FS_XOUT, FS_KCONST, FS_KST, FS_KP, FS_KXR, FS_KAR) = range(len(F_SLOTS))
+ FS_TIMES, FS_XOUT, FS_KCONST, FS_KST, FS_KP, FS_KXR, FS_KAR, FS_WORK) = range(len(F_SLOTS))
 (IS_COLSUSED, IS_MCOUNTS, IS_PLN, IS_PLLOW, IS_WCOUNTS, IS_HEND, IS_LASTZERO, IS_COUNT, IS_CROSSOUT,
  IS_HANDLED) = range(len(F_SLOTS), len(F_SLOTS) + len(I_SLOTS))
-BS_USED, BS_ACTIVE, BS_HMASK, BS_FIRED, BS_MASKOUT, BS_KRM = range(len(F_SLOTS) + len(I_SLOTS),
-                                                                  len(F_SLOTS) + len(I_SLOTS) + len(B_SLOTS))
+BS_USED, BS_ACTIVE, BS_HMASK, BS_FIRED, BS_MASKOUT, BS_KRM, BS_BWORK = range(len(F_SLOTS) + len(I_SLOTS),
+                                                                            len(F_SLOTS) + len(I_SLOTS) + len(B_SLOTS))
 RING = ("ht", "hu", "hY", "hzs", "hsupply", "hmask")  # History's rows, (cap, ...)
 N_SLOTS = len(F_SLOTS) + len(I_SLOTS) + len(B_SLOTS)
 D_M, D_P, D_CAP, D_NZ, D_MAXN, D_MK = (2 * N_SLOTS + i for i in range(6))  # D_M: the Kalman residuals; D_MK: all
@@ -79,11 +81,20 @@ def _slot(buf, row, s):
     return buf[o: o + row[2 * s + 1]]
 
 
+def work_sizes(max_n: int, n_used: int, m: int, nz: int, n_faults: int) -> tuple[int, int]:
+    """The floats and booleans of armed_step's work arrays for pushes of up to max_n samples
+    (n_used Kalman residuals, m residuals in all, nz filter states, n_faults plant faults), in
+    the order armed_step takes them (no step allocates: a one-sample push spent ~3 us of its
+    ~6 us allocating ~57 small arrays, BENCHMARKS.md)."""
+    floats = max_n * (1 + 4 + 1 + 1 + 4 + 4 + 4 + 1 + nz + n_used + 3 + 3 + m) + NOMINAL_WORK + n_faults + m * 3
+    return floats, 4 * max_n + 4
+
+
 @njit(cache=True, nogil=True)
 def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, active, mean, std, beta, gamma, ar, sd,
                lo, hi, h, mstate, clock, mcounts, pl_n, pl_low, pl_max, pl_min, z, P, whist, wcounts, ht, hu, hY, hmask, hzs,
                hsupply, hend, g, last_zero, fired, peak, times, count, xout, maskout, crossout, kconst, kst, kP, kxr, kar,
-               krm, judge):
+               krm, work, bwork, judge):
     """One armed push of samples t (n,) with readings R[:, cols[c]] (SI) for each of INPUTS;
     with ``judge`` False, a latched monitor's (the filter, mask and ring buffer go on, the
     CUSUMs are not run: Monitor._evaluate does nothing when latched).
@@ -93,7 +104,8 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
     (m, 3, 2) are left in xout, maskout and crossout (read after CROSSED). NOT_HANDLED leaves
     every state array as it was. kconst (8,): the kinematic residual's constants (KinematicResidual.
     constants, then its healthy mean and std), empty where the monitor has none; kst, kP, kxr, kar,
-    krm its state (engine.kinematic)."""
+    krm its state (engine.kinematic). work, bwork: the step's work arrays (work_sizes), bwork's
+    first xout.shape[0] entries all False (the filter's mask: it tracks through masked samples)."""
     n = t.shape[0]
     m = cols_used.shape[0] + (1 if kconst.shape[0] > 0 else 0)
     # Monitor.push / _process: in order (NaN compares False) and no interval longer than GAP_FACTOR dt
@@ -104,9 +116,30 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
         if not (t[i] > prev) or t[i] - prev > const[C_GAP]:
             return NOT_HANDLED
         prev = t[i]
+    # the work arrays, in work_sizes' order, each the first n rows of its max_n
+    N, nz, nu = xout.shape[0], z.shape[0], cols_used.shape[0]
+    u, o = _take(work, 0, N)
+    Y, o = _take2(work, o, N, 4)
+    supply, o = _take(work, o, N)
+    x_pos, o = _take(work, o, N)
+    V, o = _take2(work, o, N, 4)
+    innov, o = _take2(work, o, N, 4)
+    svar, o = _take2(work, o, N, 4)
+    nis, o = _take(work, o, N)
+    zs, o = _take2(work, o, N, nz)
+    x, o = _take2(work, o, N, nu)
+    cus, o = _take2(work, o, N, 3)
+    kx, o = _take(work, o, N)  # the position and acceleration, contiguous as kinematic_run reads them
+    ka, o = _take(work, o, N)
+    kin, o = _take(work, o, N)
+    xk, o = _take2(work, o, N, m)
+    ekfw, o = _take(work, o, NOMINAL_WORK + F.shape[0])
+    pk, o = _take2(work, o, m, 3)
+    u, Y, x_pos, V, innov, svar, nis, zs = u[:n], Y[:n], x_pos[:n], V[:n], innov[:n], svar[:n], nis[:n], zs[:n]
+    x, cus, kx, ka, kin, xk = x[:n], cus[:n], kx[:n], ka[:n], kin[:n], xk[:n]
+    nomask = bwork[:n]
+    mask, contact, held, present = bwork[N: N + n], bwork[2 * N: 2 * N + n], bwork[3 * N: 3 * N + n], bwork[4 * N:]
     # engine_arrays: the commanded opening and the sensors, NaN where absent
-    u = np.empty(n)
-    Y = np.full((n, 4), np.nan)
     for i in range(n):
         if cols[0] >= 0:
             v = (R[i, cols[0]] - const[C_NULL]) / const[C_HALF]
@@ -114,47 +147,43 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
         else:
             u[i] = np.nan  # unknown input: the filter estimates the opening
         for c in range(4):
-            if cols[1 + c] >= 0:
-                Y[i, c] = R[i, cols[1 + c]]
+            Y[i, c] = R[i, cols[1 + c]] if cols[1 + c] >= 0 else np.nan
     has_supply = cols[5] >= 0
-    supply = np.empty(n if has_supply else 0)
-    if has_supply:
-        for i in range(n):
-            supply[i] = R[i, cols[5]]
-    x_pos = np.empty(n if cols[1] >= 0 else 0)
+    supply = supply[:n if has_supply else 0]
+    for i in range(supply.shape[0]):
+        supply[i] = R[i, cols[5]]
+    x_pos = x_pos[:n if cols[1] >= 0 else 0]
     for i in range(x_pos.shape[0]):
         x_pos[i] = R[i, cols[1]]
-    mask = causal_mask(t, x_pos, Y, const[C_STROKE], const[C_DT], int(const[C_HOLD]), mstate, clock, mcounts)
+    contact, held = contact[:x_pos.shape[0]], held[:x_pos.shape[0]]
+    causal_mask_into(t, x_pos, Y, const[C_STROKE], const[C_DT], int(const[C_HOLD]), mstate, clock, mcounts, mask,
+                     contact, held)
     # Plausibility.CHANNELS: pressure_p, pressure_n, supply_pressure, position
     pcols = (cols[2], cols[3], cols[5], cols[1])
-    V = np.full((n, 4), np.nan)
-    present = np.zeros(4, dtype=np.bool_)
     for j in range(4):
-        if pcols[j] >= 0:
-            present[j] = True
-            for i in range(n):
-                V[i, j] = R[i, pcols[j]]
+        present[j] = pcols[j] >= 0
+        for i in range(n):
+            V[i, j] = R[i, pcols[j]] if pcols[j] >= 0 else np.nan
     plausibility_counts(V, present, const[C_PATM], pl_n, pl_low, pl_max, pl_min)
-    # ResidualStage.run_filter: the filter tracks through masked samples (KalmanResidual.run_full)
-    innov, svar, _, _, zs, z1, P1 = ekf_run_inputs(u, supply, Y, used, np.zeros(n, dtype=np.bool_), params, F, q, r,
-                                                   z, P, const[C_DT], scale, 0, -1, const[C_HALF], False)
-    z[:] = z1
-    P[:, :] = P1
+    # ResidualStage.run_filter: the filter tracks through masked samples (KalmanResidual.run_full),
+    # from (z, P) in place; no log-likelihood (the stages never read it)
+    ekf_run_into(u, supply, Y, used, nomask, params, F, q, r, z, P, const[C_DT], scale, 0, -1, const[C_HALF],
+                 innov, svar, nis, nis[:0], zs, ekfw)
     # ResidualStage.finish
     if const[C_WHITEN] > 0.5:
         x = normalise_whiten(innov, svar, cols_used, mean, std, zs, u, params, F, const[C_STROKE], mask, active, beta,
                              gamma, ar, sd, lo, hi, whist, wcounts)
     else:  # Diagnoser.normalise: the same operations in the same order
-        x = np.empty((n, cols_used.shape[0]))
         for i in range(n):
             for j in range(cols_used.shape[0]):
                 c = cols_used[j]
                 x[i, j] = (innov[i, c] / np.sqrt(svar[i, c]) - mean[j]) / std[j]
     if kconst.shape[0] > 0:  # ResidualStage.finish's kinematic column
-        kin = np.empty(n)
-        kinematic_run(Y[:, 0].copy(), Y[:, 3].copy(), mask, kconst[0], kconst[1], kconst[2], kconst[3], kconst[4],
-                      kconst[5], kst, kP, kxr, kar, krm, kin)
-        xk = np.empty((n, m))
+        for i in range(n):
+            kx[i] = Y[i, 0]
+            ka[i] = Y[i, 3]
+        kinematic_run(kx, ka, mask, kconst[0], kconst[1], kconst[2], kconst[3], kconst[4], kconst[5], kst, kP, kxr,
+                      kar, krm, kin)
         for i in range(n):
             for j in range(m - 1):
                 xk[i, j] = x[i, j]
@@ -182,15 +211,14 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
     if not judge:
         return DONE
     # Monitor._cusum, armed: the CUSUMs from their state, first crossings since the re-arm
-    cross, pk, _ = _cusum_block(x, mask, const[C_KMEAN], const[C_KVAR], g, h, last_zero, fired, k0, False, const[C_CLIP])
+    _cusum_block_into(x, mask, const[C_KMEAN], const[C_KVAR], g, h, last_zero, fired, k0, False, const[C_CLIP],
+                      crossout, pk, cus[:0].reshape((0, m, 3)), cus)
     crossed = False
     for j in range(m):
         for i in range(3):
             a, b = peak[j, i], pk[j, i]
             peak[j, i] = np.nan if (math.isnan(a) or math.isnan(b)) else max(a, b)  # np.maximum
-            for q2 in range(2):
-                crossout[j, i, q2] = cross[j, i, q2]
-            if cross[j, i, 1] >= 0:
+            if crossout[j, i, 1] >= 0:
                 crossed = True
     for i in range(n):
         maskout[i] = mask[i]
@@ -220,7 +248,7 @@ def _monitor_step(t, R, cols, Fb, Ib, Bb, row, judge):
         _slot(Ib, row, IS_COUNT), _slot(Fb, row, FS_XOUT).reshape((maxn, mk)), _slot(Bb, row, BS_MASKOUT),
         _slot(Ib, row, IS_CROSSOUT).reshape((mk, 3, 2)), _slot(Fb, row, FS_KCONST), _slot(Fb, row, FS_KST),
         _slot(Fb, row, FS_KP).reshape((3, 3)), _slot(Fb, row, FS_KXR), _slot(Fb, row, FS_KAR), _slot(Bb, row, BS_KRM),
-        judge)
+        _slot(Fb, row, FS_WORK), _slot(Bb, row, BS_BWORK), judge)
     if code != NOT_HANDLED:
         _slot(Ib, row, IS_HANDLED)[0] += 1
     return code
@@ -268,6 +296,7 @@ class FastPath:
         mean, std = diag.norm_arrays(gen)
         m, p = len(mon.names), wh.ar.shape[1]
         self.dims = (len(gen.residual_names), p, hist.cap, len(stage.z), self.max_n, m)
+        work = work_sizes(self.max_n, int(np.count_nonzero(gen.used)), m, len(stage.z), len(gen.F))
         kin = stage.kin
         if kin is not None:
             kn = diag.calibration.norm(mon.names[-1])
@@ -286,14 +315,15 @@ class FastPath:
                   "ht": (hist, "t"), "hu": (hist, "u"), "hY": (hist, "Y"), "hzs": (hist, "zs"),
                   "hsupply": (hist, "supply") if hist.supply is not None else np.empty(0), "g": (cus, "g"),
                   "peak": (mon, "_peak"), "times": (mon, "_times"), "xout": np.zeros((self.max_n, m)),
-                  "kconst": kconst, **kstate}
+                  "kconst": kconst, **kstate, "work": np.zeros(work[0])}
         self.i = {"cols_used": np.flatnonzero(gen.used), "mcounts": (msk, "_counts"), "pl_n": (pl, "_n"),
                   "pl_low": (pl, "_low"), "wcounts": (wh, "counts"), "hend": (hist, "_end"),
                   "last_zero": (cus, "last_zero"), "count": (mon, "_count"), "crossout": np.zeros((m, 3, 2), np.int64),
                   "handled": np.zeros(1, np.int64)}
         self.b = {"used": gen.used, "active": np.array(wh.active, dtype=np.bool_), "hmask": (hist, "mask"),
                   "fired": (cus, "fired"), "maskout": np.zeros(self.max_n, np.bool_),
-                  "krm": (kin, "rm_ring") if kin is not None else np.ones(kstate["kxr"].size, np.bool_)}
+                  "krm": (kin, "rm_ring") if kin is not None else np.ones(kstate["kxr"].size, np.bool_),
+                  "bwork": np.zeros(work[1], np.bool_)}
         # The arena is made at the first push (a session makes one for all its monitors instead:
         # copying a 60 s ring buffer twice would hold up the frame on which the monitors start).
         self.arena: Arena | None = None
