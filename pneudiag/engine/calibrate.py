@@ -39,7 +39,9 @@ def floor_for(rname: str, norm: ChannelNorm) -> float:
     training; the kinematic residual's, the abrupt stops and breakaways of a sticking piston, where
     the accelerometer's low-pass is not the pure delay the filter assumes (engine.kinematic): both
     never below MAPPED_FLOOR x the largest seen. On rig f1 a fresh closed-loop healthy log took the
-    kinematic residual to 0.93 x a threshold set at 1.25 x (BENCHMARKS.md, "The kinematic residual")."""
+    kinematic residual to 0.93 x a threshold set at 1.25 x (BENCHMARKS.md, "The kinematic residual";
+    measured before the benchmark plant's accelerometer artefact was fixed, which made part of it).
+    Every threshold is also at least evaluate.min_threshold (4 clipped samples)."""
     return MAPPED_FLOOR if norm.error_map is not None or rname == KINEMATIC else 1.25
 
 
