@@ -11,7 +11,7 @@ interchangeable at any push):
     engine_arrays           u = clip((valve_cmd - null) / half_range, -1, 1), Y in lpv.SENSORS order
     CausalMask.push         stages.causal_mask_into (start-up, end-stop contact and its hold, missing)
     Plausibility.push       stages.plausibility_counts
-    ResidualStage           ekf.ekf_run_into from (z, P), then modelerror.normalise_whiten (a
+    ResidualStage           ekf.ekf_run_into from (z, P), then modelerror.normalise_whiten_into (a
                             calibration with a model-error map) or Diagnoser.normalise's
                             x = (e / sqrt(S) - mean) / std
     History.append          the ring buffer's rows (end + i) mod cap
@@ -24,8 +24,7 @@ before touching anything, if a sample is out of order or starts a time gap (code
 after the step, if a statistic crossed its threshold (code CROSSED): the Monitor then opens the
 episode from the crossings this step found (Monitor._evaluate), as its own CUSUM call would have.
 The results are the same number for number (tests/test_fastpath.py). The kernels' work arrays
-persist in the arena too (work_sizes), so a push allocates nothing (modelerror.normalise_whiten
-aside, with a model-error map).
+persist in the arena too (work_sizes), so a push allocates nothing.
 
 Calling numba costs ~0.1 us per argument, and the step reads ~45 arrays: so the state of a
 monitor (and of all the monitors of a `watch` session: ``Arena``) lives in three flat buffers
@@ -44,7 +43,7 @@ from .ekf import NOMINAL_WORK, _take, _take2, ekf_run_into
 from .kinematic import kinematic_run
 from . import evaluate
 from .evaluate import K_MEAN, K_VAR
-from .modelerror import normalise_whiten
+from .modelerror import WHITEN_WORK, normalise_whiten_into
 from .monitor import ARMED, GAP_FACTOR
 from .stages import _cusum_block_into, causal_mask_into, plausibility_counts
 
@@ -86,8 +85,14 @@ def work_sizes(max_n: int, n_used: int, m: int, nz: int, n_faults: int) -> tuple
     (n_used Kalman residuals, m residuals in all, nz filter states, n_faults plant faults), in
     the order armed_step takes them (no step allocates: a one-sample push spent ~3 us of its
     ~6 us allocating ~57 small arrays, BENCHMARKS.md)."""
-    floats = max_n * (1 + 4 + 1 + 1 + 4 + 4 + 4 + 1 + nz + n_used + 3 + 3 + m) + NOMINAL_WORK + n_faults + m * 3
+    floats = (max_n * (1 + 4 + 1 + 1 + 4 + 4 + 4 + 1 + nz + n_used + 3 + 3 + m) + NOMINAL_WORK + n_faults + m * 3
+              + WHITEN_WORK)
     return floats, 4 * max_n + 4
+
+
+def frame_buffer(max_n: int, width: int) -> np.ndarray:
+    """frame_step's buffer for frames of up to max_n rows of ``width`` columns."""
+    return np.empty(max_n * (width + 1))
 
 
 @njit(cache=True, nogil=True)
@@ -135,6 +140,7 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
     xk, o = _take2(work, o, N, m)
     ekfw, o = _take(work, o, NOMINAL_WORK + F.shape[0])
     pk, o = _take2(work, o, m, 3)
+    wwork, o = _take(work, o, WHITEN_WORK)
     u, Y, x_pos, V, innov, svar, nis, zs = u[:n], Y[:n], x_pos[:n], V[:n], innov[:n], svar[:n], nis[:n], zs[:n]
     x, cus, kx, ka, kin, xk = x[:n], cus[:n], kx[:n], ka[:n], kin[:n], xk[:n]
     nomask = bwork[:n]
@@ -171,8 +177,8 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
                  innov, svar, nis, nis[:0], zs, ekfw)
     # ResidualStage.finish
     if const[C_WHITEN] > 0.5:
-        x = normalise_whiten(innov, svar, cols_used, mean, std, zs, u, params, F, const[C_STROKE], mask, active, beta,
-                             gamma, ar, sd, lo, hi, whist, wcounts)
+        normalise_whiten_into(innov, svar, cols_used, mean, std, zs, u, params, F, const[C_STROKE], mask, active, beta,
+                              gamma, ar, sd, lo, hi, whist, wcounts, x, wwork)
     else:  # Diagnoser.normalise: the same operations in the same order
         for i in range(n):
             for j in range(cols_used.shape[0]):
@@ -255,15 +261,20 @@ def _monitor_step(t, R, cols, Fb, Ib, Bb, row, judge):
 
 
 @njit(cache=True, nogil=True)
-def frame_step(rows, scale, offset, t_col, cols, Fb, Ib, Bb, table, go, codes):
+def frame_step(rows, scale, offset, t_col, cols, Fb, Ib, Bb, table, go, codes, buf):
     """One frame for every monitor i with go[i] (GO_ARMED, GO_LATCHED; GO_NOT: not run): rows
     (n, width) in the stream's units, converted to SI as units.Unit.to_si does (si = value *
     scale + offset, per column; the time in column t_col); monitor i reads its columns cols[i]
     (6,), its slots table[i]; codes[i] its outcome (NOT_HANDLED where not run). Returns how many
-    monitors were not DONE (0: nothing to do after)."""
+    monitors were not DONE (0: nothing to do after). buf (frame_buffer's size): the SI rows and
+    times, so that a frame allocates nothing; a longer frame than it holds gets arrays of its own."""
     n, w = rows.shape
-    si = np.empty((n, w))
-    t = np.empty(n)
+    if n * (w + 1) <= buf.shape[0]:
+        si = buf[:n * w].reshape((n, w))
+        t = buf[n * w:n * (w + 1)]
+    else:
+        si = np.empty((n, w))
+        t = np.empty(n)
     for i in range(n):
         for j in range(w):
             si[i, j] = rows[i, j] * scale[j] + offset[j]

@@ -188,6 +188,11 @@ def _outside(Mf, Vf, lo, hi):
     return False
 
 
+# normalise_whiten_into's scratch: the prior and the model's derivative (NZ each), the feature
+# rows and their clipped copies (N_MEAN + N_VAR each)
+WHITEN_WORK = 2 * NZ + 2 * (N_MEAN + N_VAR)
+
+
 @njit(cache=True, nogil=True)
 def normalise_whiten(innov, svar, cols, mean, std, zs, u_open, P, F, stroke, mask, active, beta, gamma, ar, sd, lo,
                      hi, hist, counts):
@@ -195,13 +200,24 @@ def normalise_whiten(innov, svar, cols, mean, std, zs, u_open, P, F, stroke, mas
     feature arrays: x (n, m) of the raw innovations' used columns ``cols``, normalised by the
     calibration's mean and std, and for the ``active`` channels (those with a map) whitened.
     counts (2,): judged and outside samples, added to. The same arithmetic as the separate steps."""
+    x = np.empty((innov.shape[0], cols.shape[0]))
+    normalise_whiten_into(innov, svar, cols, mean, std, zs, u_open, P, F, stroke, mask, active, beta, gamma, ar, sd,
+                          lo, hi, hist, counts, x, np.empty(WHITEN_WORK))
+    return x
+
+
+@njit(cache=True, nogil=True)
+def normalise_whiten_into(innov, svar, cols, mean, std, zs, u_open, P, F, stroke, mask, active, beta, gamma, ar, sd,
+                          lo, hi, hist, counts, x, work):
+    """`normalise_whiten` into x (n, m), with work (WHITEN_WORK,) as its scratch: allocates
+    nothing (engine.fastpath's one-sample push)."""
     n = innov.shape[0]
     m = cols.shape[0]
-    x = np.empty((n, m))
-    f5 = np.empty(NZ)
-    z = np.empty(NZ)
-    mf, vf = np.empty(N_MEAN), np.empty(N_VAR)
-    mc, vc = np.empty(N_MEAN), np.empty(N_VAR)
+    f5, z = work[:NZ], work[NZ:2 * NZ]
+    o = 2 * NZ
+    mf, vf = work[o:o + N_MEAN], work[o + N_MEAN:o + N_MEAN + N_VAR]
+    o += N_MEAN + N_VAR
+    mc, vc = work[o:o + N_MEAN], work[o + N_MEAN:o + N_MEAN + N_VAR]
     for k in range(n):
         for j in range(m):
             c = cols[j]
@@ -217,7 +233,6 @@ def normalise_whiten(innov, svar, cols, mean, std, zs, u_open, P, F, stroke, mas
         for j in range(m):
             if active[j]:
                 x[k, j] = _whiten_sample(j, x[k, j], mask[k], mc, vc, beta, gamma, ar, sd, hist)
-    return x
 
 
 @dataclass

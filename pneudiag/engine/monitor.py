@@ -576,7 +576,7 @@ def warm_up(diagnoser) -> None:
     m.push(t[10:-2], {k: v[10:-2] for k, v in sig.items()})
     m.push(t[-2:-1], {k: v[-2:-1] for k, v in sig.items()})  # the armed step (engine.fastpath)
     if m._fast is not None:  # and a stream's frame of every actuator (stream.session.FrameFeed)
-        from .fastpath import INPUTS, Arena, frame_step
+        from .fastpath import INPUTS, Arena, frame_buffer, frame_step
 
         a = m._fast.arena if m._fast.arena is not None else Arena([m._fast])
         rows = np.column_stack([t[-1:]] + [v[-1:] for v in sig.values()])
@@ -585,5 +585,5 @@ def warm_up(diagnoser) -> None:
         ro.flags.writeable = False  # a datagram's frames: numpy.frombuffer's read-only rows
         for r in (rows, ro):
             frame_step(r, np.ones(rows.shape[1]), np.zeros(rows.shape[1]), 0, cols, a.Fb, a.Ib, a.Bb, a.table,
-                       np.zeros(1, dtype=np.int8), np.zeros(1, dtype=np.int64))
+                       np.zeros(1, dtype=np.int8), np.zeros(1, dtype=np.int64), frame_buffer(1, rows.shape[1]))
     m.close()

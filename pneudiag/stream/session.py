@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..engine.fastpath import DONE, GO_ARMED, GO_LATCHED, GO_NOT, INPUTS, NOT_HANDLED, Arena, frame_step
+from ..engine.fastpath import DONE, GO_ARMED, GO_LATCHED, GO_NOT, INPUTS, NOT_HANDLED, Arena, frame_buffer, frame_step
 from ..engine.monitor import ARMED, LATCHED, Monitor
 from ..engine.pipeline import Diagnoser
 from ..engine.result import ActuatorResult
@@ -166,6 +166,7 @@ class FrameFeed:
         self.go = np.zeros(len(self.monitors), dtype=np.int8)  # what the compiled step may do (fastpath.GO_*)
         self.dirty = True  # go must be read again from the monitors' states
         self.codes = np.zeros(len(self.monitors), dtype=np.int64)
+        self.buf = frame_buffer(self.max_n, w)
         self.supply = [m.supply_drop is not None for m in self.monitors]
         self.any_supply = any(self.supply)
 
@@ -177,7 +178,8 @@ class FrameFeed:
             self.dirty = False
         a = self.arena
         rows = np.ascontiguousarray(rows, dtype=np.float64)  # the types warm_up compiled for
-        left = frame_step(rows, self.scale, self.offset, self.t_col, self.cols, a.Fb, a.Ib, a.Bb, a.table, go, self.codes)
+        left = frame_step(rows, self.scale, self.offset, self.t_col, self.cols, a.Fb, a.Ib, a.Bb, a.table, go, self.codes,
+                          self.buf)
         if not left and not self.any_supply:
             return []  # every monitor decided, nothing crossed
         si = rows * self.scale + self.offset
