@@ -1,13 +1,17 @@
 """What `watch`'s engine allocates per frame: numba's allocation counter over one-row frames.
 
-    python benchmarks/push_alloc.py [--actuators 6] [--seconds 10]
+    python benchmarks/push_alloc.py [--actuators 6] [--seconds 10] [--rig fitted.toml]
 
 A Session (the engine behind `watch`) is fed a simulated log of the seed rig one row at a time,
 as a UDP source of one frame per datagram feeds it, after a first block of 1000 rows has started
 the monitors and a second row has built the fast path's arena. Reported per frame, best of 3:
 the time of Session.feed and the number of arrays numba's runtime allocated (NUMBA_NRT_STATS).
 An allocation costs ~50 ns on this machine; the count, unlike the time, does not move with the
-machine's load (issue #9; BENCHMARKS.md, "`watch`: the armed step compiled").
+machine's load (issue #9; BENCHMARKS.md, "`watch`: the armed step compiled"). With ``--rig`` a
+rig file (one that `pneudiag fit` commissioned: its calibration has a model-error map, which the
+seed rig's has not) is simulated and monitored instead. A call from Python into numba counts one
+allocation per array argument (the boxing of each numpy array), so a count equal to the arguments
+of the calls made is a frame that allocates nothing inside.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from numba.core.runtime import rtsys  # noqa: E402
 
 from pneudiag.engine.rules import load_rules  # noqa: E402
 from pneudiag.model.params import Rig  # noqa: E402
+from pneudiag.rigfile import load_rig  # noqa: E402
 from pneudiag.sim.simulate import SimConfig, simulate  # noqa: E402
 from pneudiag.stream.frames import parse_frame_option  # noqa: E402
 from pneudiag.stream.session import Session  # noqa: E402
@@ -35,15 +40,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--actuators", type=int, default=6)
     ap.add_argument("--seconds", type=float, default=10.0, help="length of the simulated log at 1 kHz")
+    ap.add_argument("--rig", help="rig file to simulate and monitor (default: the seed rig)")
     args = ap.parse_args()
-    log, _ = simulate(Rig(), SimConfig(profile="track", duration_s=args.seconds, seed=9, actuators=args.actuators))
+    rig = load_rig(args.rig) if args.rig else Rig()
+    log, _ = simulate(rig, SimConfig(profile="track", duration_s=args.seconds, seed=9, actuators=args.actuators))
     labels = ["time[s]"] + [f"{a.name}.{ch}" for a in log.actuators.values() for ch in a.signals]
     layout = parse_frame_option(",".join(labels), {"valve_null_V": log.metadata.get("valve_null_V", "")})
     rows = np.column_stack([log.time_s] + [v for a in log.actuators.values() for v in a.signals.values()])
     frames = [rows[i:i + 1] for i in range(WARM + 1, len(rows))]
     best = None
     for _ in range(3):
-        s = Session({None: Rig()}, load_rules(), "bench")
+        s = Session({None: rig}, load_rules(), "bench")
         s.set_layout(layout)
         s.feed(rows[:WARM], [time.monotonic()])
         s.feed(rows[WARM:WARM + 1], [time.monotonic()])
