@@ -357,6 +357,32 @@ def test_cli_start_rig_and_calibration_hook(log_files, tmp_path):
     assert np.isclose(rig.valve.null_V, 5.1, atol=0.01)
 
 
+def test_cli_says_what_a_declared_null_the_fit_contradicts_does_to_analyze(healthy, tmp_path):
+    # TRUTH's null is 5.1 V; a logger that writes the nameplate's 5.0 V into every log would have
+    # each of them diagnosed with that difference as a null shift (analyze uses the declared null).
+    paths = {}
+    for name, act in healthy:
+        for key, meta in (("declared", {"valve_null_V": "5.0"}), ("plain", {})):
+            paths[key, name] = tmp_path / f"{key}_{name}"
+            write_log(Log(name, act.time_s, {act.name: act}, {"actuator": act.name, "sample_rate_Hz": "1000", **meta}),
+                      paths[key, name])
+    out = tmp_path / "fitted.toml"
+    res = _run("fit", paths["declared", "track.csv"], paths["declared", "chirp.csv"], "-o", out)
+    assert res.exit_code == 0, res.stderr
+    said = " ".join(res.stdout.split())
+    # one note for the two logs that declare the same null
+    assert said.count("the metadata declares valve_null_V 5 V") == 1, said
+    assert "null shift of +0.0" in said and "correct the key, or drop it" in said, said
+    declared = json.loads(_run("analyze", paths["declared", "track.csv"], "--rig", out, "--format", "json").stdout)
+    plain = json.loads(_run("analyze", paths["plain", "track.csv"], "--rig", out, "--format", "json").stdout)
+    assert [(f["class"], f["kind"]) for f in declared["results"][0]["faults"]] == [("valve", "null_shift")]
+    assert declared["results"][0]["faults"][0]["magnitude"] == pytest.approx(0.1, abs=0.02)
+    assert plain["results"][0]["status"] == "healthy"
+    # the logs the fit was given without the key: nothing to say
+    quiet = _run("fit", paths["plain", "track.csv"], "-o", tmp_path / "quiet.toml", "--only", "valve.null_V")
+    assert quiet.exit_code == 0 and "declares valve_null_V" not in " ".join(quiet.stdout.split())
+
+
 def test_cli_false_alarm_hours_sets_the_calibration_target(log_files, tmp_path):
     # A rarer false alarm asks for higher thresholds on every statistic; the target is stored.
     thresholds = {}

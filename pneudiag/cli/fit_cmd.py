@@ -33,6 +33,31 @@ def _parse_only(only: Optional[str]) -> Optional[set[str]]:
     return keys
 
 
+# A log's declared null this far from the fitted one (and beyond 3 standard errors) gets a note:
+# 0.2 % of the half range, a tenth of the benchmarks' nominal null shift
+DECLARED_NULL_NOTE = 0.002
+
+
+def declared_null_notes(pairs, result) -> list[str]:
+    """Notes for the logs whose metadata declares a valve null the fit contradicts.
+
+    `analyze` diagnoses a log by the null it declares (valve_null_V, CONTRACT §2), over the rig's:
+    a logger that writes the nameplate's null on a valve whose null sits elsewhere would have every
+    log of it diagnosed as a null shift by that difference, healthy or not."""
+    fitted = result.rig.valve.null_V
+    p = result.parameter("valve.null_V")
+    se = p.stderr if p.identified and p.stderr is not None else 0.0
+    limit = max(3.0 * se, DECLARED_NULL_NOTE * result.rig.valve.half_range_V)
+    declared: dict[float, list[str]] = {}
+    for name, _, meta_null in pairs:
+        if name in result.logs_used and meta_null is not None and abs(meta_null - fitted) > limit:
+            declared.setdefault(meta_null, []).append(name)
+    return [f"{', '.join(names)}: the metadata declares valve_null_V {null:g} V, and analyze diagnoses a log by its "
+            f"declared null; the fit found {fitted:.4g} V, so a log that declares {null:g} V is diagnosed with a null "
+            f"shift of {fitted - null:+.3g} V: correct the key, or drop it (the rig's fitted null is then used)"
+            for null, names in declared.items()]
+
+
 def add_calibration(rig, logs, notes: list[str], false_alarm_hours: float = 100.0):
     """Detection thresholds learnt on the same healthy logs, written into ``rig.calibration``.
 
@@ -240,10 +265,7 @@ def fit_command(
     for name, reason in result.rejected:
         skipped.append((name, reason))
         err_console.print(f"pneudiag: skipped {name}: {reason}", markup=False, highlight=False, soft_wrap=True)
-    for name, _, meta_null in pairs:
-        fitted = result.rig.valve.null_V
-        if name in result.logs_used and meta_null is not None and abs(meta_null - fitted) > 0.02:
-            result.notes.append(f"{name}: its metadata says valve_null_V {meta_null:g} V; the fit found {fitted:.3f} V")
+    result.notes.extend(declared_null_notes(pairs, result))
 
     fitted_rig = result.rig
     if rig is None:  # a new rig: named after its file
