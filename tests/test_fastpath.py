@@ -267,3 +267,41 @@ def test_a_stream_frame_of_every_actuator_in_one_call():
     alarms = [e for e in ev_fast if e["event"] == "alarm"]
     assert alarms and all(6.0 <= e["t"] <= 6.6 for e in alarms)
     assert {(e["class"], e["component"], e["kind"]) for e in alarms} == {("leakage", "chamber_p", "external")}
+
+
+def test_the_nominal_filter_takes_exactly_its_layout_from_the_work_buffer():
+    # NOMINAL_WORK is the size of NOMINAL_LAYOUT, the arrays _run_nominal takes in order: a buffer of
+    # exactly that runs the filter as the allocating call does, and one float short raises instead of
+    # reading past its end.
+    from pneudiag.engine.ekf import NOMINAL_LAYOUT, NOMINAL_WORK, ekf_run_inputs, ekf_run_into
+    from pneudiag.engine.generator import FilterTuning
+    from pneudiag.engine.kalman import KalmanResidual
+    from pneudiag.engine.pipeline import prepare
+    from pneudiag.engine.workarrays import layout_size
+    from pneudiag.model.actuator import ActuatorModel
+
+    assert NOMINAL_WORK == layout_size(NOMINAL_LAYOUT) == 349
+    log, _ = simulate(Rig(), SimConfig(profile="track", duration_s=1.0, seed=5))
+    model = ActuatorModel(Rig())
+    prep = prepare(log.actuator(), model)
+    gen = KalmanResidual(model, prep.dt, prep.block.present, FilterTuning())
+    b = prep.block
+    n = len(b.t)
+    nomask = np.zeros(n, dtype=np.bool_)
+    z0, P0 = gen.run_full(b)[-2:]  # any state: both runs below start from it
+    ref = ekf_run_inputs(b.u_open, np.empty(0), b.Y, gen.used, nomask, model.params, gen.F, gen.q, gen.r, z0.copy(),
+                         P0.copy(), gen.dt, gen.scale, 0, -1, model.half_range_v, False)
+    # (without a logged supply the plant-fault vector's copy is not taken)
+    for size, ok in ((NOMINAL_WORK + gen.F.shape[0], True), (NOMINAL_WORK, True), (NOMINAL_WORK - 1, False)):
+        z, P = z0.copy(), P0.copy()
+        innov, svar, nis, zs = np.empty((n, 4)), np.empty((n, 4)), np.empty(n), np.empty((n, 5))
+        W = np.empty(size)
+        run = lambda: ekf_run_into(b.u_open, np.empty(0), b.Y, gen.used, nomask, model.params, gen.F, gen.q, gen.r,  # noqa: E731
+                                   z, P, gen.dt, gen.scale, 0, -1, model.half_range_v, innov, svar, nis, np.empty(0), zs, W)
+        if ok:
+            run()
+            np.testing.assert_array_equal(innov, ref[0])
+            np.testing.assert_array_equal(z, ref[-2])
+        else:
+            with pytest.raises(ValueError, match="work buffer too short"):
+                run()

@@ -38,6 +38,7 @@ from ..model.actuator import (F_FRICTION, F_GAIN, F_SUPPLY_DROP, P_AREA_N, P_ARE
                               P_VISC)
 from ..model.linear import force_balance, jacobian
 from .lpv import NZ, _matmul, clamp, continuous, discretise_ws, expm_phi_apply5, reversal_variance, substeps
+from .workarrays import layout_size, take, take2
 
 HYP_NONE, HYP_PLANT, HYP_NULL, HYP_BIAS, HYP_DRIFT, HYP_GAIN = range(6)
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -310,18 +311,11 @@ def _run_general(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, hyp_
             Pk[3, 3] += reversal_variance(v0, z[3], P, F, h, z[0] + z[1])
 
 
-NOMINAL_WORK = 349  # the floats _run_nominal takes from its work buffer, the plant-fault vector's copy aside
-
-
-@njit(cache=True, inline="always")
-def _take(W, o, k):
-    """W[o:o+k] and the next offset (a view: no allocation)."""
-    return W[o: o + k], o + k
-
-
-@njit(cache=True, inline="always")
-def _take2(W, o, rows, cols):
-    return W[o: o + rows * cols].reshape((rows, cols)), o + rows * cols
+# The work arrays _run_nominal takes from W, in its order (the plant-fault vector's copy aside):
+# A4, dfds, f4, Ad, zp, H1, ph; tmp, M, E, X, X2, X3, X4, B; g, gx, g2, g3, g4, b; R, Ri; qk
+NOMINAL_LAYOUT = (((4, 4), (4,), (4,), (NZ, NZ), (NZ,), (1, NZ), (NZ,)) + ((NZ, NZ),) * 8 + ((NZ,),) * 6
+                  + ((NZ, NZ),) * 2 + ((NZ,),))
+NOMINAL_WORK = layout_size(NOMINAL_LAYOUT)
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
@@ -340,37 +334,37 @@ def _run_nominal(u_open, supply, Y, used, mask, P, F0_rig, q, r, dt, scale, inno
     n = Y.shape[0]
     has_supply = supply.shape[0] > 0
     want_loglik = loglik.shape[0] > 0
-    A4, o = _take2(W, 0, 4, 4)
-    dfds, o = _take(W, o, 4)
-    f4, o = _take(W, o, 4)
-    Ad, o = _take2(W, o, NZ, NZ)
-    zp, o = _take(W, o, NZ)
-    H1, o = _take2(W, o, 1, NZ)  # the acceleration's row of H
+    A4, o = take2(W, 0, 4, 4)
+    dfds, o = take(W, o, 4)
+    f4, o = take(W, o, 4)
+    Ad, o = take2(W, o, NZ, NZ)
+    zp, o = take(W, o, NZ)
+    H1, o = take2(W, o, 1, NZ)  # the acceleration's row of H
     H1[0, :] = 0.0
     hacc = H1[0]
-    ph, o = _take(W, o, NZ)
-    tmp, o = _take2(W, o, NZ, NZ)
-    M, o = _take2(W, o, NZ, NZ)
-    E, o = _take2(W, o, NZ, NZ)
-    X, o = _take2(W, o, NZ, NZ)
-    X2, o = _take2(W, o, NZ, NZ)
-    X3, o = _take2(W, o, NZ, NZ)
-    X4, o = _take2(W, o, NZ, NZ)
-    B, o = _take2(W, o, NZ, NZ)
-    g, o = _take(W, o, NZ)
-    gx, o = _take(W, o, NZ)
-    g2, o = _take(W, o, NZ)
-    g3, o = _take(W, o, NZ)
-    g4, o = _take(W, o, NZ)
-    b, o = _take(W, o, NZ)
+    ph, o = take(W, o, NZ)
+    tmp, o = take2(W, o, NZ, NZ)
+    M, o = take2(W, o, NZ, NZ)
+    E, o = take2(W, o, NZ, NZ)
+    X, o = take2(W, o, NZ, NZ)
+    X2, o = take2(W, o, NZ, NZ)
+    X3, o = take2(W, o, NZ, NZ)
+    X4, o = take2(W, o, NZ, NZ)
+    B, o = take2(W, o, NZ, NZ)
+    g, o = take(W, o, NZ)
+    gx, o = take(W, o, NZ)
+    g2, o = take(W, o, NZ)
+    g3, o = take(W, o, NZ)
+    g4, o = take(W, o, NZ)
+    b, o = take(W, o, NZ)
     # M = A dt in scaled units, and back: M_ij = A_ij dt s_j / s_i
-    R, o = _take2(W, o, NZ, NZ)
-    Ri, o = _take2(W, o, NZ, NZ)
-    qk, o = _take(W, o, NZ)
+    R, o = take2(W, o, NZ, NZ)
+    Ri, o = take2(W, o, NZ, NZ)
+    qk, o = take(W, o, NZ)
     # this sample's plant-fault vector: the measured supply enters as a drop (else the rig's, untouched)
     F0 = F0_rig
     if has_supply:
-        F0, o = _take(W, o, F0_rig.shape[0])
+        F0, o = take(W, o, F0_rig.shape[0])
         F0[:] = F0_rig
     for i in range(NZ):
         for j in range(NZ):

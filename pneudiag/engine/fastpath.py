@@ -39,13 +39,14 @@ import math
 import numpy as np
 from numba import njit
 
-from .ekf import NOMINAL_WORK, _take, _take2, ekf_run_into
+from .ekf import NOMINAL_WORK, ekf_run_into
 from .kinematic import kinematic_run
 from . import evaluate
 from .evaluate import K_MEAN, K_VAR
 from .modelerror import WHITEN_WORK, normalise_whiten_into
 from .monitor import ARMED, GAP_FACTOR
 from .stages import _cusum_block_into, causal_mask_into, plausibility_counts
+from .workarrays import layout_size, take, take2
 
 NOT_HANDLED, DONE, CROSSED = -1, 0, 1
 GO_NOT, GO_ARMED, GO_LATCHED = 0, 1, 2  # frame_step's go: what each monitor's state lets the step do
@@ -80,14 +81,20 @@ def _slot(buf, row, s):
     return buf[o: o + row[2 * s + 1]]
 
 
+def work_layout(max_n: int, n_used: int, m: int, nz: int, n_faults: int) -> tuple[tuple[int, ...], ...]:
+    """The shapes of armed_step's float work arrays, in the order it takes them, for pushes of up
+    to max_n samples (n_used Kalman residuals, m residuals in all, nz filter states, n_faults
+    plant faults): u, Y, supply, x_pos, V, innov, svar, nis, zs, x, cus, kx, ka, kin, xk, the
+    filter's work, pk, the whitening's scratch."""
+    N = max_n
+    return ((N,), (N, 4), (N,), (N,), (N, 4), (N, 4), (N, 4), (N,), (N, nz), (N, n_used), (N, 3), (N,), (N,), (N,),
+            (N, m), (NOMINAL_WORK + n_faults,), (m, 3), (WHITEN_WORK,))
+
+
 def work_sizes(max_n: int, n_used: int, m: int, nz: int, n_faults: int) -> tuple[int, int]:
-    """The floats and booleans of armed_step's work arrays for pushes of up to max_n samples
-    (n_used Kalman residuals, m residuals in all, nz filter states, n_faults plant faults), in
-    the order armed_step takes them (no step allocates: a one-sample push spent ~3 us of its
-    ~6 us allocating ~57 small arrays, BENCHMARKS.md)."""
-    floats = (max_n * (1 + 4 + 1 + 1 + 4 + 4 + 4 + 1 + nz + n_used + 3 + 3 + m) + NOMINAL_WORK + n_faults + m * 3
-              + WHITEN_WORK)
-    return floats, 4 * max_n + 4
+    """The floats (work_layout) and booleans of armed_step's work arrays (no step allocates: a
+    one-sample push spent ~3 us of its ~6 us allocating ~57 small arrays, BENCHMARKS.md)."""
+    return layout_size(work_layout(max_n, n_used, m, nz, n_faults)), 4 * max_n + 4
 
 
 def frame_buffer(max_n: int, width: int) -> np.ndarray:
@@ -121,26 +128,26 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
         if not (t[i] > prev) or t[i] - prev > const[C_GAP]:
             return NOT_HANDLED
         prev = t[i]
-    # the work arrays, in work_sizes' order, each the first n rows of its max_n
+    # the work arrays, in work_layout's order, each the first n rows of its max_n
     N, nz, nu = xout.shape[0], z.shape[0], cols_used.shape[0]
-    u, o = _take(work, 0, N)
-    Y, o = _take2(work, o, N, 4)
-    supply, o = _take(work, o, N)
-    x_pos, o = _take(work, o, N)
-    V, o = _take2(work, o, N, 4)
-    innov, o = _take2(work, o, N, 4)
-    svar, o = _take2(work, o, N, 4)
-    nis, o = _take(work, o, N)
-    zs, o = _take2(work, o, N, nz)
-    x, o = _take2(work, o, N, nu)
-    cus, o = _take2(work, o, N, 3)
-    kx, o = _take(work, o, N)  # the position and acceleration, contiguous as kinematic_run reads them
-    ka, o = _take(work, o, N)
-    kin, o = _take(work, o, N)
-    xk, o = _take2(work, o, N, m)
-    ekfw, o = _take(work, o, NOMINAL_WORK + F.shape[0])
-    pk, o = _take2(work, o, m, 3)
-    wwork, o = _take(work, o, WHITEN_WORK)
+    u, o = take(work, 0, N)
+    Y, o = take2(work, o, N, 4)
+    supply, o = take(work, o, N)
+    x_pos, o = take(work, o, N)
+    V, o = take2(work, o, N, 4)
+    innov, o = take2(work, o, N, 4)
+    svar, o = take2(work, o, N, 4)
+    nis, o = take(work, o, N)
+    zs, o = take2(work, o, N, nz)
+    x, o = take2(work, o, N, nu)
+    cus, o = take2(work, o, N, 3)
+    kx, o = take(work, o, N)  # the position and acceleration, contiguous as kinematic_run reads them
+    ka, o = take(work, o, N)
+    kin, o = take(work, o, N)
+    xk, o = take2(work, o, N, m)
+    ekfw, o = take(work, o, NOMINAL_WORK + F.shape[0])
+    pk, o = take2(work, o, m, 3)
+    wwork, o = take(work, o, WHITEN_WORK)
     u, Y, x_pos, V, innov, svar, nis, zs = u[:n], Y[:n], x_pos[:n], V[:n], innov[:n], svar[:n], nis[:n], zs[:n]
     x, cus, kx, ka, kin, xk = x[:n], cus[:n], kx[:n], ka[:n], kin[:n], xk[:n]
     nomask = bwork[:n]
