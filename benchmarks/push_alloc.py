@@ -2,7 +2,7 @@
 
     python benchmarks/push_alloc.py [--actuators 6] [--seconds 10] [--mapped | --rig fitted.toml]
 
-A Session (the engine behind `watch`) is fed a simulated log of the seed rig one row at a time,
+A Session (the engine behind `watch`) is fed a simulated log (the seed rig's by default) one row at a time,
 as a UDP source of one frame per datagram feeds it, after a first block of 1000 rows has started
 the monitors and a second row has built the fast path's arena. Reported per frame, best of 3:
 the time of Session.feed and the number of arrays numba's runtime allocated (NUMBA_NRT_STATS).
