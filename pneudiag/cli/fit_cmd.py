@@ -156,7 +156,73 @@ def _render_regions(q: dict) -> None:
     console.print(table)
 
 
-def _render_json(result, output: Path, skipped: list[tuple[str, str]]) -> None:
+def _parse_sensitivity_channels(text: Optional[str], sensitivity: bool) -> tuple[str, ...]:
+    from ..sensitivity import CHANNELS
+
+    if text is None:
+        return CHANNELS
+    if not sensitivity:
+        raise UsageError("--sensitivity-channels needs --sensitivity")
+    chans = tuple(c.strip() for c in text.split(",") if c.strip())
+    bad = [c for c in chans if c not in CHANNELS]
+    if bad or not chans:
+        raise UsageError(f"--sensitivity-channels {text}: unknown channel(s) {', '.join(bad) or '(none given)'}; "
+                         f"choose from {', '.join(CHANNELS)}")
+    return chans
+
+
+def measure_sensitivity(rig, logs, channels):
+    """pneudiag.sensitivity on the fit's healthy logs, with a progress line per fault."""
+    from ..sensitivity import KINDS, sensor_sensitivity
+
+    with err_console.status("sensitivity: adding sensor faults to the healthy logs") as status:
+        total = len(channels) * len(KINDS)
+        done = [0]
+
+        def progress(fault: str) -> None:
+            done[0] += 1
+            status.update(f"sensitivity: {fault} ({done[0]} of at most {total})")
+
+        return sensor_sensitivity(rig, [(n, a, null) for n, a, null in logs], channels=channels, progress=progress)
+
+
+def _render_sensitivity(rows, notes) -> None:
+    from ..sensitivity import MAX_FACTOR
+
+    table = Table(title="sensitivity: the smallest sensor faults found in every log (added to these healthy logs)",
+                  title_justify="left")
+    for col, just in (("sensor fault", "left"), ("smallest", "right"), ("x nominal", "right"), ("delay", "right"),
+                      ("the report names", "left")):
+        table.add_column(col, justify=just, no_wrap=col != "the report names")
+    for r in rows:
+        d = r.to_dict()
+        label = d["fault"].removeprefix("sensor/").replace("/", " ")
+        if d["smallest"] is None:
+            table.add_row(label, f"> {MAX_FACTOR * d['reference']:.3g} {d['unit']}", f"> {MAX_FACTOR:g}", "-", "-")
+            continue
+        if d["named_kind"] == 1.0:
+            named = "channel, kind"
+        elif d["named_channel"] == 1.0:
+            named = "channel"
+        elif d["channel_named_from"] is not None:
+            named = f"channel from {d['channel_named_from']:.3g} {d['unit']}"
+        else:
+            named = "another fault"
+        table.add_row(label, f"{d['smallest']:.3g} {d['unit']}", f"{d['smallest_x_reference']:g}",
+                      f"{d['median_delay_s']:.3g} s", named)
+    console.print(table)
+    console.print("x nominal: against the detection benchmark's sizes (position bias 1 % of the stroke, 30 kPa, 3 m/s^2, "
+                  "...); delay: median from the onset; plant faults (leaks, valve, supply, friction) cannot be added "
+                  "to a measurement and are not sized here", markup=False, highlight=False)
+    for r in rows:
+        if r.missed_at_reference:
+            console.print(f"note: sensitivity: {r.fault} at its nominal size missed in {', '.join(r.missed_at_reference)}",
+                          markup=False, highlight=False)
+    for note in notes:
+        console.print(f"note: sensitivity: {note}", markup=False, highlight=False)
+
+
+def _render_json(result, output: Path, skipped: list[tuple[str, str]], sens=None) -> None:
     doc = {
         "schema": "pneudiag.fit/1", "rig_file": str(output), "logs_used": result.logs_used,
         "logs_skipped": [{"file": n, "error": r} for n, r in skipped],
@@ -164,6 +230,8 @@ def _render_json(result, output: Path, skipped: list[tuple[str, str]]) -> None:
                             identified=p.identified, reason=p.reason) for p in result.parameters],
         "quality": result.quality, "notes": result.notes,
     }
+    if sens is not None:
+        doc["sensitivity"] = {"faults": [r.to_dict() for r in sens[0]], "notes": sens[1]}
     console.print_json(json.dumps(_finite_or_null(doc)))
 
 
@@ -198,7 +266,8 @@ def _finite_or_null(obj):
         "Examples:\n\n"
         "  pneudiag fit healthy_track.csv healthy_chirp.csv -o myrig.toml\n\n"
         "  pneudiag fit run.csv -o myrig.toml --rig datasheet.toml --only valve.null_V,load.moving_mass_kg\n\n"
-        "  pneudiag fit shift1.parquet shift2.parquet -o myrig.toml --false-alarm-hours 1000"
+        "  pneudiag fit shift1.parquet shift2.parquet -o myrig.toml --false-alarm-hours 1000\n\n"
+        "  pneudiag fit healthy_*.csv -o myrig.toml --sensitivity     # and the smallest sensor faults it finds"
     ),
 )
 @guarded
@@ -217,6 +286,13 @@ def fit_command(
                                             help="Hours of operation per false alarm the thresholds are calibrated for "
                                             "(one actuator, all its tests together)."),
     fmt: str = typer.Option("text", "--format", help="text or json."),
+    sensitivity: bool = typer.Option(False, "--sensitivity",
+                                     help="Then measure the smallest sensor faults (bias, drift, gain, noise of each "
+                                     "channel) the calibrated thresholds find, by adding them to the healthy logs "
+                                     "(a few minutes)."),
+    sensitivity_channels: Optional[str] = typer.Option(None, "--sensitivity-channels",
+                                                       help="Only these channels for --sensitivity (comma-separated: "
+                                                       "position, pressure_p, pressure_n, acceleration)."),
     map_: Optional[list[str]] = MAP_OPTION,
     delimiter: Optional[str] = DELIMITER_OPTION,
     thousands: Optional[str] = THOUSANDS_OPTION,
@@ -229,6 +305,9 @@ def fit_command(
 
     if fmt not in ("text", "json"):
         raise UsageError(f"--format {fmt}: use text or json")
+    if sensitivity and no_calibrate:
+        raise UsageError("--sensitivity measures the calibrated thresholds: it cannot go with --no-calibrate")
+    sens_channels = _parse_sensitivity_channels(sensitivity_channels, sensitivity)
     if output.suffix.lower() != ".toml":
         raise UsageError(f"{output}: a rig file is TOML; name it .toml")
     keys = _parse_only(only)
@@ -277,9 +356,15 @@ def fit_command(
         fitted_rig = add_calibration(fitted_rig, used, result.notes, false_alarm_hours)
     result.rig = fitted_rig
     save_rig(fitted_rig, output)
+    sens = None
+    if sensitivity:
+        used = [p for p in pairs if p[0] in result.logs_used]
+        sens = measure_sensitivity(fitted_rig, used, sens_channels)
     if fmt == "json":
-        _render_json(result, output, skipped)
+        _render_json(result, output, skipped, sens)
     else:
         _render_text(result, output)
+        if sens is not None:
+            _render_sensitivity(*sens)
     err_console.print(f"wrote {output} (rig '{fitted_rig.name}')", markup=False, highlight=False)
     return EXIT_INPUT_ERROR if skipped else 0
