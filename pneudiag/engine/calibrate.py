@@ -30,6 +30,61 @@ from .rules import load_rules
 
 MIN_HOURS_WARNING = 0.5
 MAPPED_FLOOR = 2.0
+# The end stops' readings (engine.stages.END_STOP_SETTLE_S): learnt from the samples resting on
+# a stop (in contact past the settling time, the readings over it within 6 noise sigma and two
+# ADC steps), for an end the logs rest on at least END_STOP_MIN_RESTS times and
+# END_STOP_MIN_S in all. Tolerance: twice the largest deviation seen there, at least
+# END_STOP_TOL_FLOOR_M. On the five independent plants (3 min of logs each) the rests lay
+# within 0.14-0.18 mm of their median (5-6 sigma of the position noise, 5-30 um), so a
+# position bias from ~0.3 mm that starts while the piston rests on a stop is no longer masked.
+END_STOP_MIN_RESTS = 3
+END_STOP_MIN_S = 0.2
+END_STOP_TOL_FLOOR_M = 1e-4
+
+
+def learn_end_stops(preps, stroke: float, noise_m: float, resolution_m: float) -> tuple[dict, list[str]]:
+    """Each end's reading while resting on it and its tolerance, from prepared healthy logs
+    (``Calibration.end_stops``), and a note of what was learnt."""
+    from .pipeline import end_stop_contact
+    from .stages import END_STOP_SETTLE_S
+
+    still = 6.0 * noise_m + 2.0 * resolution_m
+    rests: dict[str, list[np.ndarray]] = {"low": [], "high": []}
+    count = {"low": 0, "high": 0}
+    seconds = {"low": 0.0, "high": 0.0}
+    for prep in preps:
+        if not prep.block.present[0]:
+            continue
+        x = prep.block.Y[:, 0]
+        n_set = max(2, int(np.ceil(END_STOP_SETTLE_S / prep.dt)))
+        contact = end_stop_contact(x, stroke, prep.dt)
+        # stretches of contact; within each, the samples past the settling time whose last
+        # n_set readings span no more than the noise allows
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], contact.astype(np.int8), [0]])))
+        for a, b in zip(edges[::2], edges[1::2]):
+            if b - a <= n_set:
+                continue
+            seg = x[a:b]
+            win = np.lib.stride_tricks.sliding_window_view(seg, n_set + 1)
+            ok = (win.max(axis=1) - win.min(axis=1)) <= still
+            vals = seg[n_set:][ok]
+            if len(vals) == 0:
+                continue
+            end = "low" if float(np.median(vals)) < 0.5 * stroke else "high"
+            rests[end].append(vals)
+            count[end] += 1
+            seconds[end] += len(vals) * prep.dt
+    out, said = {}, []
+    for end in ("low", "high"):
+        if count[end] < END_STOP_MIN_RESTS or seconds[end] < END_STOP_MIN_S:
+            said.append(f"{end} stop: rested on {count[end]} time(s), not learnt")
+            continue
+        v = np.concatenate(rests[end])
+        ref = float(np.median(v))
+        tol = max(2.0 * float(np.max(np.abs(v - ref))), END_STOP_TOL_FLOOR_M)
+        out[f"{end}_m"], out[f"{end}_tol_m"] = ref, tol
+        said.append(f"{end} stop reads {ref * 1e3:.3f} mm (+-{tol * 1e3:.2f} mm; {count[end]} rests)")
+    return out, [("end stops (a reading off its stop's while resting there is judged, not masked): " + "; ".join(said))]
 
 
 def floor_for(rname: str, norm: ChannelNorm) -> float:
@@ -201,6 +256,10 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     tuning = tuning or FilterTuning()
     model = ActuatorModel(rig)
     preps = [prepare(act, model, null_v) for _, act, null_v in logs]  # once: the tuning does not change them
+    end_stops, stop_notes = learn_end_stops(preps, model.stroke, rig.sensors.position_noise_m,
+                                            rig.sensors.position_resolution_m)
+    if end_stops:  # the masks detection will use
+        preps = [prepare(act, model, null_v, end_stops) for _, act, null_v in logs]
     if model_error:
         tuning = choose_model_error(model, preps, tuning)
     # the kinematic residual (engine.kinematic) is learnt with the others where both readings are logged
@@ -280,7 +339,9 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         notes.append(f"only {hours * 60:.0f} min of healthy operation: thresholds for one false alarm per "
                      f"{false_alarm_hours:g} h extrapolate {false_alarm_hours / hours:.0f} x beyond what was seen; "
                      f"{MIN_HOURS_WARNING * 60:.0f} min or more of healthy logs, over the profiles the rig runs, make them firmer")
-    cal = Calibration(norms, base.tuning, false_alarm_hours, hours, source, kinematic=KINEMATIC in norms)
+    cal = Calibration(norms, base.tuning, false_alarm_hours, hours, source, kinematic=KINEMATIC in norms,
+                      end_stops=end_stops)
+    notes.extend(stop_notes)
     return cal, notes
 
 

@@ -26,6 +26,9 @@ class Calibration:
     source: str = "uncalibrated defaults"
     # The kinematic residual (engine.kinematic) is tested: set by `calibrate`, which learns its norm.
     kinematic: bool = False
+    # Each end stop's position reading while the piston rests on it, and its tolerance
+    # (engine.calibrate.learn_end_stops): low_m, low_tol_m, high_m, high_tol_m, where learnt.
+    end_stops: dict = field(default_factory=dict)
 
     @property
     def calibrated(self) -> bool:
@@ -44,6 +47,7 @@ class Calibration:
                        "force_error": t.force_error},
             "residuals": {name: n.to_dict() for name, n in sorted(self.norms.items())},
             **({"kinematic": True} if self.kinematic else {}),
+            **({"end_stops": dict(self.end_stops)} if self.end_stops else {}),
         }
 
     @classmethod
@@ -51,7 +55,8 @@ class Calibration:
         tuning = FilterTuning(**{k: float(v) for k, v in d.get("tuning", {}).items()})
         norms = {name: ChannelNorm.from_dict(v) for name, v in d.get("residuals", {}).items()}
         return cls(norms, tuning, float(d.get("false_alarm_hours", DEFAULT_FALSE_ALARM_HOURS)),
-                   float(d.get("healthy_hours", 0.0)), str(d.get("source", "rig file")), bool(d.get("kinematic", False)))
+                   float(d.get("healthy_hours", 0.0)), str(d.get("source", "rig file")), bool(d.get("kinematic", False)),
+                   {k: float(v) for k, v in d.get("end_stops", {}).items()})
 
 
 def _is_builtin(rig: Rig) -> bool:

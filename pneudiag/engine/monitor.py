@@ -271,7 +271,7 @@ class Monitor:
         self.stage = self.diag.residual_stage(self.dt, self.present)
         self.names = self.stage.names
         self.cusum = self.diag.cusum_stage(self.names)
-        self.masker = CausalMask(self.model.stroke, self.dt, "position" in sig)
+        self.masker = CausalMask(self.model.stroke, self.dt, "position" in sig, self.diag.calibration.end_stops)
         self.masker.restart(float(t[0]), after_gap=False)
         u, Y = engine_arrays({k: v[: j + 1] for k, v in sig.items()}, j + 1, self.model, self.null)
         self.stage.start(Block(t[: j + 1], u, Y, np.zeros(j + 1, dtype=bool)))
@@ -426,7 +426,9 @@ class Monitor:
             finding = None
         else:
             try:
-                finding = self.diag._isolate(prep, self.stage.gen, zs, first, [rel(h) for h in ep.hits])
+                # resting on a stop, the position read off the stop's learnt reading since the onset
+                off_stop = self.masker.last_off_stop >= onset
+                finding = self.diag._isolate(prep, self.stage.gen, zs, first, [rel(h) for h in ep.hits], off_stop)
             except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
                 # A degenerate window (a few samples, all masked) must not stop a stream that runs for days.
                 self.notes.append(f"the alarm at t = {float(block.t[first.alarm]):.3f} s could not be isolated: {exc}")

@@ -20,7 +20,7 @@ from ..model.params import Rig
 from .calibration import Calibration, calibration_for
 from .evaluate import KINDS
 from .generator import Block
-from .isolate import describe_size, fit_candidate, rank, window_for
+from .isolate import ESTIMATORS, describe_size, fit_candidate, rank, window_for
 from .bank import QUIET, RATIO, SEPARATION, ObserverBank, quiet_one
 from .kalman import KalmanResidual
 from .kinematic import NAME as KINEMATIC
@@ -42,9 +42,9 @@ def end_stop_contact(x: np.ndarray, stroke: float, dt: float) -> np.ndarray:
     array, without the hold after contact): a stretch near an end counts only if the position
     got there by moving, not by jumping (a dropout reading zero is no contact), and a reading
     beyond the stroke by more than BEYOND_STROKE_M is implausible, not contact."""
-    from .stages import _contact_causal
+    from .stages import _contact_causal, mask_state
 
-    contact, _ = _contact_causal(np.ascontiguousarray(x, dtype=np.float64), stroke, dt, 1, np.array([np.nan, 0.0, 0.0, 1e18]))
+    contact, _ = _contact_causal(np.ascontiguousarray(x, dtype=np.float64), stroke, dt, 1, mask_state())
     return contact
 
 
@@ -75,15 +75,17 @@ def supply_input(signals) -> np.ndarray | None:
     return np.asarray(signals["supply_pressure"], float) if "supply_pressure" in signals else None
 
 
-def prepare(act: ActuatorLog, model: ActuatorModel, null_v: float | None = None) -> Prepared:
+def prepare(act: ActuatorLog, model: ActuatorModel, null_v: float | None = None,
+            end_stops: dict | None = None) -> Prepared:
     """SI arrays in the engine's layout, the commanded spool opening, and where to trust the model
-    (the causal mask of engine.stages, as `watch` and `analyze` compute it)."""
+    (the causal mask of engine.stages, as `watch` and `analyze` compute it; ``end_stops``: the
+    calibration's learnt end-stop readings)."""
     t = act.time_s
     n = len(t)
     dt = float(np.median(np.diff(t))) if n > 1 else 1e-3
     null = model.null_v if null_v is None else null_v
     u_open, Y = engine_arrays(act.signals, n, model, null)
-    masker = CausalMask(model.stroke, dt, act.has("position"))
+    masker = CausalMask(model.stroke, dt, act.has("position"), end_stops)
     masker.restart(float(t[0]) if n else 0.0, after_gap=False)
     mask = masker.push(t, act["position"] if act.has("position") else None, Y)
     channels = [ch for ch in ("valve_cmd",) + SENSORS if act.has(ch)]
@@ -236,8 +238,12 @@ class Diagnoser:
     def coverage(self, res: ActuatorResult, channels: list[str]) -> None:
         self._coverage(res, channels)
 
-    def _isolate(self, prep: Prepared, gen: KalmanResidual, zs, first: Detection, alarms) -> Finding | None:
-        """The best-explaining fault and its evidence; None when no fault of the rules explains the alarm."""
+    def _isolate(self, prep: Prepared, gen: KalmanResidual, zs, first: Detection, alarms,
+                 off_stop: bool = False) -> Finding | None:
+        """The best-explaining fault and its evidence; None when no fault of the rules explains the alarm.
+        ``off_stop``: since the onset the piston rested on a stop while the position read off that
+        stop's learnt reading (engine.stages): the stop is rigid, so the fault is the position
+        sensor's, and only its faults are fitted."""
         t = prep.block.t
         w = window_for(self.model, prep.block, zs, first.onset, first.alarm, self.rules, gen.used, self.isolation_tuning)
         present = set(prep.channels)
@@ -249,6 +255,8 @@ class Diagnoser:
         if kinematic:  # which of the two: the observer blind to the faulty one stays quiet (engine.bank)
             bank_scores = self._bank_scores(prep, w)
             suspects = kinematic_suspects(bank_scores)
+        if off_stop:
+            kinematic, suspects = True, ("position",)
         ranked = []
         for only_kinematic in ((True, False) if kinematic else (False,)):
             fits = []
@@ -269,11 +277,19 @@ class Diagnoser:
             return None
         best = ranked[0]
         magnitude, unit, details = describe_size(best, self.model)
+        if off_stop and kinematic and best.rule.cls == "sensor" and best.rule.kind in ("bias", "drift"):
+            size = self._off_stop_size(w, best.rule.kind)
+            if size is not None:  # read off the rests, where the truth is the stop; the filter's fit is poor there
+                magnitude = size / ESTIMATORS[best.rule.estimator].display_scale
+                details["size_from"] = "the readings resting on the stop against the stop's learnt reading"
         alts = [Alternative(f.rule.cls, f.rule.component, f.rule.kind, f.confidence) for f in ranked[1:]
                 if f.confidence >= self.rules.settings.alternative_min_confidence]
         evidence = [f"{first.residual} ({first.kind}) crossed its threshold at t = {t[first.alarm]:.3f} s; "
                     f"its CUSUM left zero at t = {t[first.onset]:.3f} s"]
-        if kinematic:
+        if off_stop and kinematic:
+            evidence.append("resting on an end stop, the position read off what it reads there when healthy (learnt "
+                            "by calibration): the stop is rigid, so the position sensor is at fault")
+        elif kinematic:
             evidence.append("the kinematic residual (the position reading against the acceleration reading integrated "
                             "twice, which no flow or force law enters) is out of range: a fault of one of those two sensors")
         if best.rule.explain:
@@ -287,6 +303,30 @@ class Diagnoser:
         evidence += self._structured_evidence(prep, w, details, bank_scores)
         return Finding(best.rule.cls, best.rule.component, best.rule.kind, float(t[first.onset]), float(t[first.alarm]),
                        magnitude, unit, best.confidence, alts, evidence, details, near)
+
+    def _off_stop_size(self, w, kind: str) -> float | None:
+        """A position bias (m) or drift (m/s) from the window's readings resting off a learnt stop
+        since the onset: their median deviation, or its slope over time."""
+        es = self.calibration.end_stops
+        b = w.block
+        if not b.present[0]:
+            return None
+        x, t = b.Y[w.k_on:, 0], b.t[w.k_on:]
+        dev, when = [], []
+        for end, near in (("low", x < 0.5 * self.model.stroke), ("high", x >= 0.5 * self.model.stroke)):
+            if f"{end}_m" not in es:
+                continue
+            d = x - es[f"{end}_m"]
+            # within the contact band of that end (engine.stages), off its reading
+            band = near & (np.abs(d) < END_STOP_MARGIN_M + BEYOND_STROKE_M) & (np.abs(d) > es[f"{end}_tol_m"]) & ~b.mask[w.k_on:]
+            dev.append(d[band])
+            when.append(t[band])
+        if not dev or sum(len(v) for v in dev) < 10:
+            return None
+        d, tt = np.concatenate(dev), np.concatenate(when)
+        if kind == "bias":
+            return float(np.median(d))
+        return float(np.polyfit(tt - tt[0], d, 1)[0]) if np.ptp(tt) > 0.05 else None
 
     def _bank_scores(self, prep: Prepared, w) -> dict[str, float]:
         """The rise of each observer of the bank (each blind to one sensor) over the isolation window."""

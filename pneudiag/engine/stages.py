@@ -16,6 +16,8 @@ through the same stages (engine.monitor), so the chunking never changes a result
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -28,6 +30,11 @@ END_STOP_DILATE_S = 0.05
 # reading (wrong unit, zero or rig, or a sensor fault): it is pointed out, never masked.
 BEYOND_STROKE_M = 5e-3
 MAX_PISTON_SPEED_M_PER_S = 5.0  # faster than any pneumatic piston: a jump this big is the sensor
+# A piston resting on a stop reads the same each time (the stop is rigid; engine.calibrate
+# learns each end's reading on the healthy logs). Once in contact this long, a reading off the
+# learnt one by more than its tolerance is no contact: a bias, drift or gain of the position
+# sensor (or something holding the piston short of its stop), and it is judged, not masked.
+END_STOP_SETTLE_S = 0.02
 WARMUP_S = 0.5  # the filter's initial transient (its slowest healthy mode settles within it)
 
 
@@ -35,10 +42,15 @@ WARMUP_S = 0.5  # the filter's initial transient (its slowest healthy mode settl
 def _contact_causal(x, stroke, dt, hold, state):
     """End-stop contact of each sample, and the contact held ``hold`` samples after it ends.
 
-    state (4,): previous reading, previous sample near an end (0/1), whether the current
-    stretch near an end began by moving (0/1), samples since the last contact. A stretch near
-    an end counts as contact only if the position got there by moving, not by jumping (a
-    dropout reading zero is no contact); NaN readings are never near an end.
+    state (9,) (``mask_state``): previous reading, previous sample near an end (0/1), whether
+    the current stretch near an end began by moving (0/1), samples since the last contact,
+    samples in the current contact; then the learnt readings at the ends and their tolerances
+    (low, low tolerance, high, high tolerance; NaN where not learnt); the samples seen, and the
+    number (counted from 0) of the last one found resting off its stop's reading (-1: none). A stretch near an end
+    counts as contact only if the position got there by moving, not by jumping (a dropout
+    reading zero is no contact), and, where the end's reading is learnt, only while the
+    reading stays within its tolerance of it once END_STOP_SETTLE_S into the contact (no hold
+    follows such a sample); NaN readings are never near an end.
     """
     contact = np.empty(x.shape[0], dtype=np.bool_)
     held = np.empty(x.shape[0], dtype=np.bool_)
@@ -50,22 +62,33 @@ def _contact_causal(x, stroke, dt, hold, state):
 def _contact_causal_into(x, stroke, dt, hold, state, contact, held):
     """`_contact_causal` into contact and held (n,) (no allocation)."""
     n = x.shape[0]
-    prev, prev_near, moved, since = state[0], state[1] > 0.5, state[2] > 0.5, state[3]
+    prev, prev_near, moved, since, run = state[0], state[1] > 0.5, state[2] > 0.5, state[3], state[4]
     lim = MAX_PISTON_SPEED_M_PER_S * dt
+    settle = math.ceil(END_STOP_SETTLE_S / dt)
     for i in range(n):
         xi = x[i]
         near = (-BEYOND_STROKE_M < xi < END_STOP_MARGIN_M) or (stroke - END_STOP_MARGIN_M < xi < stroke + BEYOND_STROKE_M)
         if near and not prev_near:
             moved = not (abs(xi - prev) > lim)
         c = near and moved
-        if c:
+        run = run + 1.0 if c else 0.0
+        off = False
+        if c and run > settle:
+            j = 5 if xi < 0.5 * stroke else 7
+            off = abs(xi - state[j]) > state[j + 1]  # False where not learnt (NaN)
+        if off:
+            c = False
+            since = hold + 1.0
+            state[10] = state[9] + i
+        elif c:
             since = 0.0
         else:
             since += 1.0
         contact[i] = c
         held[i] = since <= hold
         prev, prev_near = xi, near
-    state[0], state[1], state[2], state[3] = prev, 1.0 if prev_near else 0.0, 1.0 if moved else 0.0, since
+    state[0], state[1], state[2], state[3], state[4] = prev, 1.0 if prev_near else 0.0, 1.0 if moved else 0.0, since, run
+    state[9] += n
 
 
 COUNT_KEYS = ("filter start-up", "end-stop contact", "missing samples", "time gap")  # CausalMask.counts
@@ -120,16 +143,24 @@ def causal_mask_into(t, x, Y, stroke, dt, hold, state, clock, counts, mask, cont
             mask[i] = True
 
 
+def mask_state(end_stops: dict | None = None) -> np.ndarray:
+    """The contact test's initial state (``_contact_causal``), with the ends' learnt readings
+    and tolerances from a calibration's ``end_stops`` (engine.calibrate.learn_end_stops)."""
+    e = end_stops or {}
+    get = lambda k: float(e.get(k, np.nan))  # noqa: E731
+    return np.array([np.nan, 0.0, 0.0, 1e18, 0.0, get("low_m"), get("low_tol_m"), get("high_m"), get("high_tol_m"), 0.0, -1.0])
+
+
 class CausalMask:
     """Where the model is not trusted, sample by sample; counts of why, for the report.
 
     The state is held in arrays (the contact test's, the clock, the counts) that the compiled
     step of engine.fastpath updates in place: either path continues where the other left off."""
 
-    def __init__(self, stroke: float, dt: float, has_position: bool):
+    def __init__(self, stroke: float, dt: float, has_position: bool, end_stops: dict | None = None):
         self.stroke, self.dt, self.has_position = stroke, dt, has_position
         self.hold = max(1, int(END_STOP_DILATE_S / dt))
-        self._state = np.array([np.nan, 0.0, 0.0, 1e18])
+        self._state = mask_state(end_stops)
         self._clock = np.array([np.nan, 0.0])  # start of the current filter run (log start, or after a gap); restarted
         self._counts = np.zeros(len(COUNT_KEYS), dtype=np.int64)
 
@@ -145,6 +176,12 @@ class CausalMask:
     @property
     def counts(self) -> dict[str, int]:
         return {k: int(v) for k, v in zip(COUNT_KEYS, self._counts)}
+
+    @property
+    def last_off_stop(self) -> int:
+        """Number (from 0, over every sample pushed) of the last sample resting off its stop's
+        learnt reading; -1 if none."""
+        return int(self._state[10])
 
     def restart(self, t0: float, after_gap: bool) -> None:
         self._clock[0], self._clock[1] = t0, 1.0 if after_gap else 0.0

@@ -1,0 +1,118 @@
+"""End stops as references: a piston resting on a stop reads what it read there when healthy."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pneudiag import sensitivity as S
+from pneudiag.analysis import Analyzer
+from pneudiag.engine.calibrate import learn_end_stops
+from pneudiag.engine.calibration import calibration_for
+from pneudiag.engine.pipeline import end_stop_contact, prepare
+from pneudiag.engine.rules import load_rules
+from pneudiag.engine.stages import CausalMask
+from pneudiag.logdata import Log
+from pneudiag.model.actuator import ActuatorModel
+from pneudiag.model.params import Rig
+from pneudiag.sim.simulate import SimConfig, simulate
+
+
+@pytest.fixture(scope="module")
+def square():
+    # slow and wide enough to rest on the high stop each period (the seed rig never reaches its low one)
+    log, _ = simulate(Rig(), SimConfig(profile="square", duration_s=20.0, seed=7, frequency_hz=0.2, amplitude_v=1.0))
+    return log.actuator()
+
+
+@pytest.fixture(scope="module")
+def learnt(square):
+    rig = Rig()
+    prep = prepare(square, ActuatorModel(rig))
+    return learn_end_stops([prep], rig.cylinder.stroke_m, rig.sensors.position_noise_m, rig.sensors.position_resolution_m)
+
+
+def _rest(act, stroke, after_s, min_s=0.4):
+    """Start of the first rest on a stop after ``after_s`` lasting at least ``min_s``."""
+    t, c = act.time_s, end_stop_contact(act["position"], stroke, float(np.median(np.diff(act.time_s))))
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], c.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2]):
+        if t[a] > after_s and t[b - 1] - t[a] >= min_s:
+            return float(t[a]), float(t[b - 1])
+    raise AssertionError("no rest on a stop")
+
+
+def test_the_stop_rested_on_is_learnt_tightly(learnt):
+    stops, notes = learnt
+    stroke = Rig().cylinder.stroke_m
+    assert set(stops) == {"high_m", "high_tol_m"}
+    assert abs(stops["high_m"] - stroke) < 2e-4
+    assert 1e-4 <= stops["high_tol_m"] < 1e-3
+    assert "low stop: rested on 0 time(s), not learnt" in notes[0] and "high stop reads" in notes[0]
+
+
+def test_no_rest_no_reference():
+    log, _ = simulate(Rig(), SimConfig(profile="track", duration_s=10.0, seed=3, frequency_hz=0.4))
+    rig = Rig()
+    stops, notes = learn_end_stops([prepare(log.actuator(), ActuatorModel(rig))], rig.cylinder.stroke_m,
+                                   rig.sensors.position_noise_m, rig.sensors.position_resolution_m)
+    assert stops == {} and "not learnt" in notes[0]
+
+
+def test_a_reading_off_its_stop_is_not_masked(square, learnt):
+    stops, _ = learnt
+    rig = Rig()
+    stroke = rig.cylinder.stroke_m
+    a, b = _rest(square, stroke, 8.0)
+    onset = a + 0.1
+    biased = S.add_sensor_fault(square, "position", "bias", 1e-3, onset, np.random.default_rng(0))
+    t = square.time_s
+    dt = float(np.median(np.diff(t)))
+    Y = np.column_stack([biased[c] for c in ("position", "pressure_p", "pressure_n", "acceleration")])
+    for ends, expect_judged in ((None, False), (stops, True)):
+        m = CausalMask(stroke, dt, True, ends)
+        m.restart(float(t[0]), after_gap=False)
+        mask = m.push(t, biased["position"], Y)
+        # truly resting (not yet leaving the stop, which the last of the contact stretch is)
+        rest = (t >= onset + 0.05) & (t <= b) & (np.abs(square["position"] - stops["high_m"]) < 1e-4)
+        assert rest.sum() > 100
+        assert mask[(t > a + 0.03) & (t < onset)].all()  # resting healthy: masked either way
+        assert (~mask[rest]).all() if expect_judged else mask[rest].all()
+
+
+def test_bias_starting_on_a_stop_is_found(square, learnt):
+    stops, _ = learnt
+    base = Rig()
+    cal = calibration_for(base).to_dict()  # the shipped calibration, plus the learnt stops
+    with_stops = base.with_(calibration={**cal, "end_stops": stops})
+    without = base.with_(calibration=cal)
+    a, b = _rest(square, base.cylinder.stroke_m, 8.0)
+    onset = a + 0.1
+    biased = S.add_sensor_fault(square, "position", "bias", 1e-3, onset, np.random.default_rng(0))
+    log = Log(source="x", time_s=biased.time_s, actuators={biased.name: biased})
+    found = next(Analyzer(with_stops, load_rules()).analyze_log(log, "x"))
+    assert found.faults, "a 1 mm bias that starts on a stop is found once the stop's reading is learnt"
+    f = found.faults[0]
+    assert onset <= f.detected_s <= onset + 0.1
+    assert (f.cls, f.component, f.kind) == ("sensor", "position", "bias")
+    assert f.magnitude == pytest.approx(1.0, abs=0.1)  # mm, read off the rests
+    assert any("resting on an end stop" in e for e in f.evidence)
+    # the healthy log stays healthy with the stops learnt
+    healthy = Log(source="h", time_s=square.time_s, actuators={square.name: square})
+    assert not next(Analyzer(with_stops, load_rules()).analyze_log(healthy, "h")).faults
+    # and without them the rest masks the same bias until the piston leaves the stop
+    blind = next(Analyzer(without, load_rules()).analyze_log(log, "x"))
+    assert not blind.faults or blind.faults[0].detected_s > b
+
+
+def test_learnt_stops_travel_in_the_rig_file(tmp_path, learnt):
+    from pneudiag.engine.calibration import Calibration
+    from pneudiag.rigfile import load_rig, save_rig
+
+    stops, _ = learnt
+    cal = calibration_for(Rig()).to_dict()
+    rig = Rig().with_(calibration={**cal, "end_stops": stops})
+    save_rig(rig, tmp_path / "r.toml")
+    back = Calibration.from_dict(load_rig(tmp_path / "r.toml").calibration)
+    assert back.end_stops == pytest.approx(stops)
+    assert Calibration.from_dict(back.to_dict()).end_stops == back.end_stops
