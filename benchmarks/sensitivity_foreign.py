@@ -65,19 +65,25 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--compare", type=Path, help="a detection.json of `detection.py --suite foreign`")
     ap.add_argument("--out", type=Path, help="write the results as JSON here")
+    ap.add_argument("--from-json", type=Path, help="render (and --compare) the results saved by --out, without running")
     args = ap.parse_args()
-    rigs = benchmark_rigs(tuple(range(1, args.rigs + 1)))
-    items = [(n, r, args.train_minutes) for n, r in rigs.items()]
-    t0 = time.time()
-    with Pool(min(args.workers, len(items))) as pool:
-        results = pool.map(one_rig, items)
-    elapsed = time.time() - t0
+    if args.from_json:
+        results = json.loads(args.from_json.read_text())
+        elapsed = None
+    else:
+        rigs = benchmark_rigs(tuple(range(1, args.rigs + 1)))
+        items = [(n, r, args.train_minutes) for n, r in rigs.items()]
+        t0 = time.time()
+        with Pool(min(args.workers, len(items))) as pool:
+            results = pool.map(one_rig, items)
+        elapsed = time.time() - t0
     if args.out:
         args.out.write_text(json.dumps(results, indent=1))
     faults = [f["fault"] for f in results[0]["faults"]]
     comm = ", ".join(f"{r['commission_s']:.0f}" for r in results)
     sens = ", ".join(f"{r['sensitivity_s']:.0f}" for r in results)
-    print(f"`python benchmarks/sensitivity_foreign.py --rigs {args.rigs}`: {elapsed:.0f} s "
+    took = f"{elapsed:.0f} s" if elapsed is not None else f"saved results ({args.from_json})"
+    print(f"`python benchmarks/sensitivity_foreign.py --rigs {len(results)}`: {took} "
           f"(per rig: commissioning {comm} s; sensitivity {sens} s)\n")
     print("Smallest size found in every training log, x the benchmark's nominal size (`>8`: not up to 8 x); "
           "in brackets the median delay [s]; `*` where the report named the channel at that size:\n")
