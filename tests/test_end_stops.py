@@ -45,7 +45,7 @@ def _rest(act, stroke, after_s, min_s=0.4):
 def test_the_stop_rested_on_is_learnt_tightly(learnt):
     stops, notes = learnt
     stroke = Rig().cylinder.stroke_m
-    assert set(stops) == {"high_m", "high_tol_m"}
+    assert set(stops) == {"high_m", "high_tol_m", "still_m"}
     assert abs(stops["high_m"] - stroke) < 2e-4
     assert 1e-4 <= stops["high_tol_m"] < 1e-3
     assert "low stop: rested on 0 time(s), not learnt" in notes[0] and "high stop reads" in notes[0]

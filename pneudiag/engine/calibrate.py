@@ -46,7 +46,7 @@ def learn_end_stops(preps, stroke: float, noise_m: float, resolution_m: float) -
     """Each end's reading while resting on it and its tolerance, from prepared healthy logs
     (``Calibration.end_stops``), and a note of what was learnt."""
     from .pipeline import end_stop_contact
-    from .stages import END_STOP_SETTLE_S
+    from .stages import END_STOP_SETTLE_S, RING_MAX
 
     still = 6.0 * noise_m + 2.0 * resolution_m
     rests: dict[str, list[np.ndarray]] = {"low": [], "high": []}
@@ -56,7 +56,7 @@ def learn_end_stops(preps, stroke: float, noise_m: float, resolution_m: float) -
         if not prep.block.present[0]:
             continue
         x = prep.block.Y[:, 0]
-        n_set = max(2, int(np.ceil(END_STOP_SETTLE_S / prep.dt)))
+        n_set = min(int(np.ceil(END_STOP_SETTLE_S / prep.dt)), RING_MAX - 1)  # as the causal test (engine.stages)
         contact = end_stop_contact(x, stroke, prep.dt)
         # stretches of contact; within each, the samples past the settling time whose last
         # n_set readings span no more than the noise allows
@@ -83,6 +83,7 @@ def learn_end_stops(preps, stroke: float, noise_m: float, resolution_m: float) -
         ref = float(np.median(v))
         tol = max(2.0 * float(np.max(np.abs(v - ref))), END_STOP_TOL_FLOOR_M)
         out[f"{end}_m"], out[f"{end}_tol_m"] = ref, tol
+        out["still_m"] = still  # what counts as resting (engine.stages applies the same test)
         said.append(f"{end} stop reads {ref * 1e3:.3f} mm (+-{tol * 1e3:.2f} mm; {count[end]} rests)")
     return out, [("end stops (a reading off its stop's while resting there is judged, not masked): " + "; ".join(said))]
 

@@ -35,6 +35,7 @@ MAX_PISTON_SPEED_M_PER_S = 5.0  # faster than any pneumatic piston: a jump this 
 # learnt one by more than its tolerance is no contact: a bias, drift or gain of the position
 # sensor (or something holding the piston short of its stop), and it is judged, not masked.
 END_STOP_SETTLE_S = 0.02
+RING_MAX = 256  # the contact test's ring of recent readings (the settling window, up to 12.8 kHz)
 WARMUP_S = 0.5  # the filter's initial transient (its slowest healthy mode settles within it)
 
 
@@ -42,11 +43,15 @@ WARMUP_S = 0.5  # the filter's initial transient (its slowest healthy mode settl
 def _contact_causal(x, stroke, dt, hold, state):
     """End-stop contact of each sample, and the contact held ``hold`` samples after it ends.
 
-    state (9,) (``mask_state``): previous reading, previous sample near an end (0/1), whether
+    state (13 + RING_MAX,) (``mask_state``): previous reading, previous sample near an end (0/1), whether
     the current stretch near an end began by moving (0/1), samples since the last contact,
     samples in the current contact; then the learnt readings at the ends and their tolerances
-    (low, low tolerance, high, high tolerance; NaN where not learnt); the samples seen, and the
-    number (counted from 0) of the last one found resting off its stop's reading (-1: none). A stretch near an end
+    (low, low tolerance, high, high tolerance; NaN where not learnt); the samples seen, the
+    number (counted from 0) of the last one found resting off its stop's reading (-1: none);
+    the span of readings that counts as resting over the settling window; the ring's position
+    and its RING_MAX recent readings. Resting off the stop: in contact past the settling time,
+    the readings over it within that span (as engine.calibrate.learn_end_stops saw the rests),
+    and off the learnt reading by more than its tolerance. A stretch near an end
     counts as contact only if the position got there by moving, not by jumping (a dropout
     reading zero is no contact), and, where the end's reading is learnt, only while the
     reading stays within its tolerance of it once END_STOP_SETTLE_S into the contact (no hold
@@ -64,7 +69,8 @@ def _contact_causal_into(x, stroke, dt, hold, state, contact, held):
     n = x.shape[0]
     prev, prev_near, moved, since, run = state[0], state[1] > 0.5, state[2] > 0.5, state[3], state[4]
     lim = MAX_PISTON_SPEED_M_PER_S * dt
-    settle = math.ceil(END_STOP_SETTLE_S / dt)
+    settle = min(math.ceil(END_STOP_SETTLE_S / dt), RING_MAX - 1)
+    ipos = int(state[12])
     for i in range(n):
         xi = x[i]
         near = (-BEYOND_STROKE_M < xi < END_STOP_MARGIN_M) or (stroke - END_STOP_MARGIN_M < xi < stroke + BEYOND_STROKE_M)
@@ -72,10 +78,19 @@ def _contact_causal_into(x, stroke, dt, hold, state, contact, held):
             moved = not (abs(xi - prev) > lim)
         c = near and moved
         run = run + 1.0 if c else 0.0
+        state[13 + ipos] = xi
+        ipos = (ipos + 1) % RING_MAX
         off = False
         if c and run > settle:
             j = 5 if xi < 0.5 * stroke else 7
-            off = abs(xi - state[j]) > state[j + 1]  # False where not learnt (NaN)
+            if abs(xi - state[j]) > state[j + 1]:  # False where not learnt (NaN)
+                # resting, as learn_end_stops saw rests: the last settle + 1 readings within state[11]
+                lo_, hi_ = xi, xi
+                for k in range(1, settle + 1):
+                    v = state[13 + (ipos - 1 - k) % RING_MAX]
+                    lo_ = min(lo_, v)
+                    hi_ = max(hi_, v)
+                off = hi_ - lo_ <= state[11]
         if off:
             c = False
             since = hold + 1.0
@@ -89,6 +104,7 @@ def _contact_causal_into(x, stroke, dt, hold, state, contact, held):
         prev, prev_near = xi, near
     state[0], state[1], state[2], state[3], state[4] = prev, 1.0 if prev_near else 0.0, 1.0 if moved else 0.0, since, run
     state[9] += n
+    state[12] = ipos
 
 
 COUNT_KEYS = ("filter start-up", "end-stop contact", "missing samples", "time gap")  # CausalMask.counts
@@ -148,7 +164,9 @@ def mask_state(end_stops: dict | None = None) -> np.ndarray:
     and tolerances from a calibration's ``end_stops`` (engine.calibrate.learn_end_stops)."""
     e = end_stops or {}
     get = lambda k: float(e.get(k, np.nan))  # noqa: E731
-    return np.array([np.nan, 0.0, 0.0, 1e18, 0.0, get("low_m"), get("low_tol_m"), get("high_m"), get("high_tol_m"), 0.0, -1.0])
+    head = [np.nan, 0.0, 0.0, 1e18, 0.0, get("low_m"), get("low_tol_m"), get("high_m"), get("high_tol_m"), 0.0, -1.0,
+            get("still_m"), 0.0]
+    return np.concatenate([np.array(head), np.full(RING_MAX, np.nan)])
 
 
 class CausalMask:
