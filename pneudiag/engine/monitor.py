@@ -426,9 +426,7 @@ class Monitor:
             finding = None
         else:
             try:
-                # resting on a stop, the position read off the stop's learnt reading since the onset
-                off_stop = self.masker.last_off_stop >= onset
-                finding = self.diag._isolate(prep, self.stage.gen, zs, first, [rel(h) for h in ep.hits], off_stop)
+                finding = self.diag._isolate(prep, self.stage.gen, zs, first, [rel(h) for h in ep.hits])
             except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
                 # A degenerate window (a few samples, all masked) must not stop a stream that runs for days.
                 self.notes.append(f"the alarm at t = {float(block.t[first.alarm]):.3f} s could not be isolated: {exc}")

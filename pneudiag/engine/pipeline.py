@@ -238,12 +238,12 @@ class Diagnoser:
     def coverage(self, res: ActuatorResult, channels: list[str]) -> None:
         self._coverage(res, channels)
 
-    def _isolate(self, prep: Prepared, gen: KalmanResidual, zs, first: Detection, alarms,
-                 off_stop: bool = False) -> Finding | None:
+    def _isolate(self, prep: Prepared, gen: KalmanResidual, zs, first: Detection, alarms) -> Finding | None:
         """The best-explaining fault and its evidence; None when no fault of the rules explains the alarm.
-        ``off_stop``: since the onset the piston rested on a stop while the position read off that
-        stop's learnt reading (engine.stages): the stop is rigid, so the fault is the position
-        sensor's, and only its faults are fitted."""
+        Where, between the onset and the alarm, the piston rested on a stop while the position read
+        off that stop's learnt reading (engine.stages), the stop being rigid, the fault is the
+        position sensor's, and only its faults are fitted."""
+        off_stop = self._rested_off_stop(prep, first)
         t = prep.block.t
         w = window_for(self.model, prep.block, zs, first.onset, first.alarm, self.rules, gen.used, self.isolation_tuning)
         present = set(prep.channels)
@@ -303,6 +303,22 @@ class Diagnoser:
         evidence += self._structured_evidence(prep, w, details, bank_scores)
         return Finding(best.rule.cls, best.rule.component, best.rule.kind, float(t[first.onset]), float(t[first.alarm]),
                        magnitude, unit, best.confidence, alts, evidence, details, near)
+
+    def _rested_off_stop(self, prep: Prepared, first: Detection) -> bool:
+        """The causal contact test (engine.stages) over the window up to the alarm, from a fresh
+        state at the window's start (seconds before the onset: settled by then): did a sample
+        between the onset and the alarm rest off its stop's learnt reading? From the window's
+        readings alone, so the answer does not depend on how a stream was chunked."""
+        from .stages import _contact_causal_into, mask_state
+
+        es = self.calibration.end_stops
+        if not es or not prep.block.present[0]:
+            return False
+        x = np.ascontiguousarray(prep.block.Y[:first.alarm + 1, 0], dtype=np.float64)
+        state = mask_state(es)
+        work = np.empty(len(x), dtype=np.bool_), np.empty(len(x), dtype=np.bool_)
+        _contact_causal_into(x, self.model.stroke, prep.dt, max(1, int(END_STOP_DILATE_S / prep.dt)), state, *work)
+        return state[10] >= first.onset  # the number of the last such sample, counted from the window's start
 
     def _off_stop_size(self, w, kind: str) -> float | None:
         """A position bias (m) or drift (m/s) from the window's readings resting off a learnt stop

@@ -195,12 +195,6 @@ class CausalMask:
     def counts(self) -> dict[str, int]:
         return {k: int(v) for k, v in zip(COUNT_KEYS, self._counts)}
 
-    @property
-    def last_off_stop(self) -> int:
-        """Number (from 0, over every sample pushed) of the last sample resting off its stop's
-        learnt reading; -1 if none."""
-        return int(self._state[10])
-
     def restart(self, t0: float, after_gap: bool) -> None:
         self._clock[0], self._clock[1] = t0, 1.0 if after_gap else 0.0
 
