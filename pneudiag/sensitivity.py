@@ -122,6 +122,7 @@ class _Case:
     act: ActuatorLog
     onset_s: float
     null_v: float | None  # the log's declared valve null (metadata), as `analyze` reads it
+    dt: float  # the median sample interval
 
 
 def _cases(logs: Iterable[tuple[str, ActuatorLog, float | None]], max_logs: int) -> tuple[list[_Case], list[str]]:
@@ -139,7 +140,7 @@ def _cases(logs: Iterable[tuple[str, ActuatorLog, float | None]], max_logs: int)
             continue
         keep = t <= onset + MAX_AFTER_S
         cut = replace(act, time_s=t[keep], signals={k: v[keep] for k, v in act.signals.items()})
-        cases.append(_Case(name, cut, onset, null_v))
+        cases.append(_Case(name, cut, onset, null_v, float(np.median(np.diff(cut.time_s)))))
     cases.sort(key=lambda c: -c.act.n_samples)
     return cases[:max_logs], notes
 
@@ -159,7 +160,7 @@ def _first_detection(analyzer: Analyzer, act: ActuatorLog, case: _Case) -> float
 
     mon = Monitor(analyzer.diagnoser, act.name, act.channels, file=case.name, null_v=case.null_v)
     t = act.time_s
-    step = max(1, int(round(CHUNK_S / float(np.median(np.diff(t))))))
+    step = max(1, int(round(CHUNK_S / case.dt)))
     for lo in range(0, len(t), step):
         for ev in mon.push(t[lo:lo + step], {k: v[lo:lo + step] for k, v in act.signals.items()}):
             if ev["event"] == "detection":
@@ -209,8 +210,7 @@ def _found(analyzer: Analyzer, cases: list[_Case], ch: str, kind: str, size: flo
     delays = []
     for i, c in enumerate(cases):
         t_alarm = _first_detection(analyzer, _faulty(c, ch, kind, size, seed, i), c)
-        dt = float(np.median(np.diff(c.act.time_s)))
-        if t_alarm is None or t_alarm < c.onset_s - 0.5 * dt:
+        if t_alarm is None or t_alarm < c.onset_s - 0.5 * c.dt:
             if missed is None:
                 return None  # one miss decides: the size is not found in every log
             missed.append(c.name)

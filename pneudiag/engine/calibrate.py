@@ -34,9 +34,9 @@ MAPPED_FLOOR = 2.0
 # a stop (in contact past the settling time, the readings over it within 6 noise sigma and two
 # ADC steps), for an end the logs rest on at least END_STOP_MIN_RESTS times and
 # END_STOP_MIN_S in all. Tolerance: twice the largest deviation seen there, at least
-# END_STOP_TOL_FLOOR_M. On the five independent plants (3 min of logs each) the rests lay
-# within 0.14-0.18 mm of their median (5-6 sigma of the position noise, 5-30 um), so a
-# position bias from ~0.3 mm that starts while the piston rests on a stop is no longer masked.
+# END_STOP_TOL_FLOOR_M. `fit`'s note prints each end's tolerance; on the five independent plants
+# (3 min of logs each; a dev run, BENCHMARKS.md) the rests lay within 0.14-0.18 mm of their
+# median (5-6 sigma of the position noise), so a bias from ~0.3 mm that starts on a stop shows.
 END_STOP_MIN_RESTS = 3
 END_STOP_MIN_S = 0.2
 END_STOP_TOL_FLOOR_M = 1e-4
