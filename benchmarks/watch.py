@@ -1,13 +1,13 @@
 """`pneudiag watch`: replay speed on standard input, and six actuators at 1 kHz over UDP.
 
-    python benchmarks/watch.py [--seconds 20] [--replay-seconds 60]
+    python benchmarks/watch.py [--seconds 20] [--replay-seconds 60] [--frames 1] [--no-engine]
 
 1. stdin: a healthy closed-loop log of one actuator (seed rig, 1 kHz, five channels) as CSV
    bytes through a pipe into the stdin source, the session and the runner of `watch`
    (in this process, kernels loaded first); samples/s from the first byte to the summary.
 2. six actuators at 1 kHz: a simulated six-axis platform (healthy) sent by
-   benchmarks/send_udp.py from another process, one 37-value float64 frame per datagram at
-   1000 frames/s, received by the udp:// source of `watch` in this process. Reported: the
+   benchmarks/send_udp.py from another process, one 31-value float64 frame per datagram at
+   1000 frames/s (``--frames N``: N frames per datagram, 1000/N datagrams/s), received by the udp:// source of `watch` in this process. Reported: the
    CPU time this process used (all its threads) per second of stream, as % of one core,
    and the latency from a datagram's arrival (the source thread's timestamp) to the end of
    the engine's decision on it: p50 / p99 / max; and the CPU time of each thread while the
@@ -99,7 +99,7 @@ def _count_only(self, rows, arrivals=None):
     return []
 
 
-def six_axes(seconds: float) -> str:
+def six_axes(seconds: float, frames: int = 1) -> str:
     log, _ = simulate(Rig(), SimConfig(profile="track", duration_s=seconds + 1.0, seed=9, actuators=6))
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "platform.parquet"
@@ -120,7 +120,7 @@ def six_axes(seconds: float) -> str:
         cpu0, wall0 = time.process_time(), time.perf_counter()
         threads0 = _thread_cpu()
         sender = subprocess.Popen([sys.executable, str(ROOT / "benchmarks" / "send_udp.py"), str(path),
-                                   f"127.0.0.1:{port}", "--rate", "1000", "--frames", "1"],
+                                   f"127.0.0.1:{port}", "--rate", "1000", "--frames", str(frames)],
                                   stdout=subprocess.DEVNULL, env=dict(os.environ, PYTHONPATH=str(ROOT)))
         sender.wait()
         wall_send = time.perf_counter() - wall0
@@ -153,6 +153,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="length of the six-axis stream")
     ap.add_argument("--replay-seconds", type=float, default=60.0, help="length of the log replayed on stdin")
+    ap.add_argument("--frames", type=int, default=1, help="frames per datagram of the six-axis stream")
     ap.add_argument("--no-engine", action="store_true", help="the six-axis stream only, Session.feed only counting")
     a = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
@@ -160,7 +161,7 @@ def main() -> None:
         Session.feed = _count_only
     else:
         print(stdin_replay(a.replay_seconds), flush=True)
-    print(six_axes(a.seconds), flush=True)
+    print(six_axes(a.seconds, a.frames), flush=True)
 
 
 if __name__ == "__main__":
