@@ -85,7 +85,7 @@ def test_bias_starting_on_a_stop_is_found(square, learnt):
     base = Rig()
     cal = calibration_for(base).to_dict()  # the shipped calibration, plus the learnt stops
     with_stops = base.with_(calibration={**cal, "end_stops": stops})
-    without = base.with_(calibration=cal)
+    without = base.with_(calibration={k: v for k, v in cal.items() if k != "end_stops"})
     a, b = _rest(square, base.cylinder.stroke_m, 8.0)
     onset = a + 0.1
     biased = S.add_sensor_fault(square, "position", "bias", 1e-3, onset, np.random.default_rng(0))
@@ -103,6 +103,27 @@ def test_bias_starting_on_a_stop_is_found(square, learnt):
     # and without them the rest masks the same bias until the piston leaves the stop
     blind = next(Analyzer(without, load_rules()).analyze_log(log, "x"))
     assert not blind.faults or blind.faults[0].detected_s > b
+
+
+def test_the_built_in_rig_ships_its_high_stop_and_judges_a_rest_off_it(square):
+    """The shipped seed calibration carries the high stop (scripts/calibrate_seed.py --end-stops-only):
+    with no rig file, a 3 mm bias that starts while the piston rests there is found at once and named."""
+    stops = calibration_for(Rig()).end_stops
+    stroke = Rig().cylinder.stroke_m
+    assert set(stops) == {"high_m", "high_tol_m", "still_m"} and abs(stops["high_m"] - stroke) < 5e-4
+    # its tolerance is wide (the seed logs' slow sine and chirp approaches in the contact band count as
+    # rests): a bias must exceed it to be judged on the stop
+    assert stops["high_tol_m"] <= 2.5e-3
+    a, b = _rest(square, stroke, 8.0)
+    onset = a + 0.1
+    biased = S.add_sensor_fault(square, "position", "bias", 3e-3, onset, np.random.default_rng(0))
+    found = next(Analyzer(Rig(), load_rules()).analyze_log(
+        Log(source="x", time_s=biased.time_s, actuators={biased.name: biased}), "x"))
+    assert found.faults
+    f = found.faults[0]
+    assert onset <= f.detected_s <= onset + 0.1 < b
+    assert (f.cls, f.component, f.kind) == ("sensor", "position", "bias")
+    assert f.magnitude == pytest.approx(3.0, abs=0.3)  # mm
 
 
 def test_learnt_stops_travel_in_the_rig_file(tmp_path, learnt):
