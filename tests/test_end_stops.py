@@ -137,3 +137,47 @@ def test_learnt_stops_travel_in_the_rig_file(tmp_path, learnt):
     back = Calibration.from_dict(load_rig(tmp_path / "r.toml").calibration)
     assert back.end_stops == pytest.approx(stops)
     assert Calibration.from_dict(back.to_dict()).end_stops == back.end_stops
+
+
+def test_the_filter_holds_a_piston_pressed_into_a_stop():
+    """As the simulator holds it (model.actuator.derivatives): no motion and no acceleration read while
+    the net force presses the piston into the stop; free again once it pulls away."""
+    from pneudiag.engine.lpv import continuous, measure
+    from pneudiag.model.actuator import HEALTHY
+
+    rig = Rig()
+    model = ActuatorModel(rig)
+    P, F = model.params, HEALTHY.vector()
+    stroke = rig.cylinder.stroke_m
+    A5, f5, A4, dfds, f4 = np.empty((5, 5)), np.empty(5), np.empty((4, 4)), np.empty(4), np.empty(4)
+    pressed = np.array([6.0e5, 1.1e5, stroke, 0.0, 0.5])  # chamber p full: pushed out, onto the high stop
+    continuous(pressed, 0.5, P, F, A5, f5, A4, dfds, f4)
+    assert f5[2] == 0.0 and f5[3] == 0.0 and not A5[2:4, :4].any()
+    a, h = measure(pressed, A5, P, F, 3)
+    assert a == 0.0 and not h.any()
+    assert f5[0] != 0.0 or f5[1] != 0.0 or A5[0, 0] != 0.0  # the chambers still fill and empty
+    pulled = np.array([1.1e5, 6.0e5, stroke, 0.0, -0.5])  # chamber n full: pulled away from it
+    continuous(pulled, -0.5, P, F, A5, f5, A4, dfds, f4)
+    assert f5[3] < 0.0 and A5[2, 3] == 1.0
+    assert measure(pulled, A5, P, F, 3)[0] < 0.0
+    midway = np.array([6.0e5, 1.1e5, 0.5 * stroke, 0.0, 0.5])
+    continuous(midway, 0.5, P, F, A5, f5, A4, dfds, f4)
+    assert f5[3] > 0.0
+
+
+def test_resting_on_a_stop_the_filters_pressures_follow_the_readings(square):
+    """Before the hold, each accelerometer update at the stop balanced the forces by moving the
+    chamber pressures: 2 bar off the readings in the middle of a rest on the seed rig."""
+    from pneudiag.engine.pipeline import Diagnoser
+
+    rig = Rig()
+    diag = Diagnoser(rig, load_rules(), keep_traces=False)
+    prep = prepare(square, diag.model)
+    _, _, zs, _, _ = diag.residuals(prep)
+    a, b = _rest(square, rig.cylinder.stroke_m, 8.0)
+    t = prep.block.t
+    mid = (t > a + 0.1) & (t < b - 0.1)
+    assert mid.sum() > 300
+    for col in (1, 2):
+        gap = np.abs(prep.block.Y[mid, col] - zs[mid, col - 1])
+        assert np.median(gap) < 5e3 and gap.max() < 30e3  # Pa

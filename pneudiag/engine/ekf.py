@@ -37,7 +37,8 @@ from numba import njit
 from ..model.actuator import (F_FRICTION, F_GAIN, F_SUPPLY_DROP, P_AREA_N, P_AREA_P, P_LOAD_SLOPE, P_MASS, P_PS, P_TAU,
                               P_VISC)
 from ..model.linear import force_balance, jacobian
-from .lpv import NZ, _matmul, clamp, continuous, discretise_ws, expm_phi_apply5, reversal_variance, substeps
+from .lpv import (NZ, _matmul, clamp, continuous, discretise_ws, expm_phi_apply5, held_at_stop, hold_rows,
+                  reversal_variance, substeps)
 from .workarrays import layout_size, take, take2
 
 HYP_NONE, HYP_PLANT, HYP_NULL, HYP_BIAS, HYP_DRIFT, HYP_GAIN = range(6)
@@ -85,6 +86,8 @@ def _model_into(z, u_open, P, F0, hyp_kind, hyp_index, half_range, A, f, F, Fp, 
         eps = _eps(hyp_index, theta)
         _faults_into(F0, hyp_kind, hyp_index, theta + eps, Fp)
         jacobian(z[0], z[1], z[2], z[3], z[4], P, Fp, True, A4, dfds, f4)  # f only
+        if f[2] == 0.0 and A[2, 3] == 0.0:  # held by a stop (continuous): the fault moves it no more
+            hold_rows(A4, dfds, f4)
         for i in range(4):
             A[i, NZ] = (f4[i] - f[i]) / eps
         # ds/dt does not depend on the plant faults: A[4, NZ] stays 0.
@@ -113,6 +116,10 @@ def _accel_row(z, P, F, F0, hyp_kind, hyp_index, Fp, H, row):
     n = z.shape[0]
     v = z[3]
     yhat, dcoul, dfp = force_balance(z[0], z[1], z[2], v, P, F)
+    if held_at_stop(z[2], v, yhat, P):  # the stop's reaction: no acceleration, whatever the pressures
+        for j in range(n):
+            H[row, j] = 0.0
+        return 0.0
     damping = P[P_VISC]
     damping += dcoul  # the Coulomb-Stribeck term's slope
     damping *= F[F_FRICTION]
@@ -463,6 +470,8 @@ def _step5(z, u, P, F0, R, frac, scale, A4, dfds, f4, M, E, g, X, X2, X3, X4, B,
     Without ``relinearise`` the Jacobian already in A4, dfds, f4 (of this z) is used."""
     if relinearise:
         jacobian(z[0], z[1], z[2], z[3], z[4], P, F0, True, A4, dfds, f4)
+        if held_at_stop(z[2], z[3], f4[3], P):  # lpv.continuous
+            hold_rows(A4, dfds, f4)
     for i in range(4):
         for j in range(4):
             M[i, j] = A4[i, j] * R[i, j] * frac

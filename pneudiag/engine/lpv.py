@@ -86,10 +86,43 @@ def expm_phi(M, E, Phi):
         E[:, :] = tmp
 
 
+# The stop as the readings see it: within this of an end (engine.stages.END_STOP_MARGIN_M, the
+# contact band), since a fitted rig's stroke need not match its reading at the stop.
+STOP_BAND_M = 1e-3
+STOP_AWAY_M_PER_S = 5e-3  # slower than this away from the stop is not leaving it (the update's noise)
+
+
+@njit(cache=True, inline="always")
+def held_at_stop(x, v, a, P):
+    """Is the piston held by an end stop: in its contact band, not leaving it, pressed into it by
+    the net force (the raw acceleration ``a`` of eq. 12)? Then the stop's reaction cancels that
+    force, as model.actuator.derivatives holds a piston in the simulator: x and v do not change,
+    the accelerometer reads no acceleration, and the chambers fill and empty at a fixed volume.
+    Without it, each prediction moved the piston into the stop (its volume change biasing the
+    pressures) and each accelerometer update balanced the forces by moving the pressures: 2 bar
+    on the seed rig's own model (BENCHMARKS.md, "rests")."""
+    if x > P[P_STROKE] - STOP_BAND_M and v > -STOP_AWAY_M_PER_S and a > 0.0:
+        return True
+    return x < STOP_BAND_M and v < STOP_AWAY_M_PER_S and a < 0.0
+
+
+@njit(cache=True, inline="always")
+def hold_rows(A4, dfds, f4):
+    """The held piston's rows of f and its Jacobian (position, velocity): zero."""
+    for r in (2, 3):
+        f4[r] = 0.0
+        dfds[r] = 0.0
+        for j in range(4):
+            A4[r, j] = 0.0
+
+
 @njit(cache=True)
 def continuous(z, u_open, P, F, A5, f5, A4, dfds, f4):
-    """f(z, u) and its Jacobian A5 at z; u_open is the commanded opening s_cmd(u), NaN if unknown."""
+    """f(z, u) and its Jacobian A5 at z; u_open is the commanded opening s_cmd(u), NaN if unknown.
+    A piston held by a stop (held_at_stop) keeps its position and speed."""
     jacobian(z[0], z[1], z[2], z[3], z[4], P, F, True, A4, dfds, f4)
+    if held_at_stop(z[2], z[3], f4[3], P):
+        hold_rows(A4, dfds, f4)
     for i in range(4):
         for j in range(4):
             A5[i, j] = A4[i, j]
@@ -391,9 +424,11 @@ def measure(z, A5, P, F, channel):
         h[1] = 1.0
         return z[1], h
     # Acceleration: the force balance, eq. (12); its row of H is the fourth row of A (eq. 19).
+    # Held by a stop, none (the row of A is zero then too: continuous).
     for j in range(A5.shape[1]):
         h[j] = A5[3, j]
-    return raw_acceleration(z[0], z[1], z[2], z[3], P, F), h
+    a = raw_acceleration(z[0], z[1], z[2], z[3], P, F)
+    return (0.0 if held_at_stop(z[2], z[3], a, P) else a), h
 
 
 # A step is re-linearised in up to MAX_SUBSTEPS pieces when, linearised once, it moves a
