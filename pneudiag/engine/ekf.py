@@ -77,7 +77,7 @@ def _model_into(z, u_open, P, F0, hyp_kind, hyp_index, half_range, A, f, F, Fp, 
     theta = z[NZ] if n > NZ else 0.0
     _faults_into(F0, hyp_kind, hyp_index, theta, F)
     u_eff = u_open - theta / half_range if hyp_kind == HYP_NULL else u_open
-    continuous(z, u_eff, P, F, A5, f5, A4, dfds, f4)
+    held = continuous(z, u_eff, P, F, A5, f5, A4, dfds, f4)
     for i in range(n):
         for j in range(n):
             A[i, j] = A5[i, j] if i < NZ and j < NZ else 0.0
@@ -86,7 +86,7 @@ def _model_into(z, u_open, P, F0, hyp_kind, hyp_index, half_range, A, f, F, Fp, 
         eps = _eps(hyp_index, theta)
         _faults_into(F0, hyp_kind, hyp_index, theta + eps, Fp)
         jacobian(z[0], z[1], z[2], z[3], z[4], P, Fp, True, A4, dfds, f4)  # f only
-        if f[2] == 0.0 and A[2, 3] == 0.0:  # held by a stop (continuous): the fault moves it no more
+        if held:  # by a stop (continuous): the fault moves it no more
             hold_rows(A4, dfds, f4)
         for i in range(4):
             A[i, NZ] = (f4[i] - f[i]) / eps

@@ -119,9 +119,10 @@ def hold_rows(A4, dfds, f4):
 @njit(cache=True)
 def continuous(z, u_open, P, F, A5, f5, A4, dfds, f4):
     """f(z, u) and its Jacobian A5 at z; u_open is the commanded opening s_cmd(u), NaN if unknown.
-    A piston held by a stop (held_at_stop) keeps its position and speed."""
+    A piston held by a stop (held_at_stop) keeps its position and speed; returns whether it is."""
     jacobian(z[0], z[1], z[2], z[3], z[4], P, F, True, A4, dfds, f4)
-    if held_at_stop(z[2], z[3], f4[3], P):
+    held = held_at_stop(z[2], z[3], f4[3], P)
+    if held:
         hold_rows(A4, dfds, f4)
     for i in range(4):
         for j in range(4):
@@ -137,6 +138,7 @@ def continuous(z, u_open, P, F, A5, f5, A4, dfds, f4):
         # slowly varying input, a random walk the filter estimates from the pressures.
         A5[4, 4] = 0.0
         f5[4] = 0.0
+    return held
 
 
 # Taylor coefficients of exp (1/j!) and phi1 (1/(j+1)!), j = 0..8.
