@@ -7,7 +7,8 @@
    (in this process, kernels loaded first); samples/s from the first byte to the summary.
 2. six actuators at 1 kHz: a simulated six-axis platform (healthy) sent by
    benchmarks/send_udp.py from another process, one 31-value float64 frame per datagram at
-   1000 frames/s (``--frames N``: N frames per datagram, 1000/N datagrams/s), received by the udp:// source of `watch` in this process. Reported: the
+   1000 frames/s (``--frames N``: N frames per datagram, 1000/N datagrams/s), received by the
+   udp:// source of `watch` in this process. Reported: the
    CPU time this process used (all its threads) per second of stream, as % of one core,
    and the latency from a datagram's arrival (the source thread's timestamp) to the end of
    the engine's decision on it: p50 / p99 / max; and the CPU time of each thread while the

@@ -86,8 +86,8 @@ def expm_phi(M, E, Phi):
         E[:, :] = tmp
 
 
-# The stop as the readings see it: within this of an end (engine.stages.END_STOP_MARGIN_M, the
-# contact band), since a fitted rig's stroke need not match its reading at the stop.
+# The stop as the readings see it: within this of an end, the contact band (engine.stages.
+# END_STOP_MARGIN_M is this one), since a fitted rig's stroke need not match its reading at the stop.
 STOP_BAND_M = 1e-3
 STOP_AWAY_M_PER_S = 5e-3  # slower than this away from the stop is not leaving it (the update's noise)
 

@@ -23,8 +23,9 @@ from numba import njit
 
 from . import evaluate
 from .evaluate import K_MEAN, K_VAR, KINDS, cusum_into
+from .lpv import STOP_BAND_M
 
-END_STOP_MARGIN_M = 1e-3  # closer than this to an end is contact: the model's stops are idealised
+END_STOP_MARGIN_M = STOP_BAND_M  # closer than this to an end is contact: the model's stops are idealised
 END_STOP_DILATE_S = 0.05
 # A reading further than this beyond an end of the stroke is no contact but an implausible
 # reading (wrong unit, zero or rig, or a sensor fault): it is pointed out, never masked.
