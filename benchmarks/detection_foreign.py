@@ -57,7 +57,8 @@ def user_start(nameplate) -> Rig:
 def thresholds_summary(calibration: dict) -> dict:
     """The magnitude of a calibration's CUSUM thresholds (h_up, h_down, h_var over residuals)."""
     res = calibration.get("residuals", {})
-    hs = {f"{name}:{k}": float(v[f"h_{k}"]) for name, v in res.items() for k in ("up", "down", "var") if f"h_{k}" in v}
+    hs = {f"{name}:{k}": float(v[f"h_{k}"]) for name, v in res.items() for k in ("up", "down", "var")
+          if f"h_{k}" in v and math.isfinite(float(v[f"h_{k}"]))}  # inf: not tested (engine.opening's variance)
     if not hs:
         return {"n": 0}
     vals = np.array(list(hs.values()))

@@ -2,7 +2,8 @@
 pushed sample by sample with the fast path on and off give the same events (times, class,
 component, kind), the same ActuatorResult and the same mask counts and plausibility notes,
 number for number; on logs with faults, time gaps, missing readings, out-of-order samples,
-end-stop contact, a logged supply, and with a calibration that has a model-error map."""
+end-stop contact, a logged supply, and with a calibration that has a model-error map (and the
+pressure residuals against the opening, engine.opening)."""
 
 from __future__ import annotations
 
@@ -165,6 +166,7 @@ def mapped():
         logs.append((f"h{seed}", log.actuator(), None))
     cal, _ = calibrate(logs, RIG)
     assert any(cal.norm(n).error_map is not None for n in ("kalman.pressure_p", "kalman.pressure_n"))
+    assert cal.opening  # and the pressures against the opening (engine.opening), which the step computes too
     return Diagnoser(replace(RIG, calibration=cal.to_dict()), load_rules(), keep_traces=False)
 
 

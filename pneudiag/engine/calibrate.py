@@ -9,6 +9,7 @@ actuator as a whole meets it. The operating hours are the unmasked time.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable
 from dataclasses import replace
 
@@ -25,11 +26,20 @@ from .generator import FilterTuning
 from .kalman import KalmanResidual
 from .kinematic import NAME as KINEMATIC
 from .modelerror import DEFAULT_ORDER, ErrorMap, Whitener, fit_error_map
+from .opening import NAMES as OPENING
+from .opening import SOURCES as OPENING_SOURCES
+from .opening import opening_columns
 from .pipeline import Diagnoser, prepare
 from .rules import load_rules
 
 MIN_HOURS_WARNING = 0.5
 MAPPED_FLOOR = 2.0
+# The pressures against the opening (engine.opening) are slow statistics: long excursions, few in
+# a few minutes, and a fresh log of another length and profile goes further (on the foreign rig
+# f3, 120 s closed-loop logs took them to 1.1-1.7 x the largest of the 3 min of training; dev
+# runs). So their tail is taken as exponential (calibrate's shape_for) and their threshold is at
+# least 3 x the largest healthy excursion (BENCHMARKS.md, "The residuals against the opening").
+OPENING_FLOOR = 3.0
 # The end stops' readings (engine.stages.END_STOP_SETTLE_S): learnt from the samples resting on
 # a stop (in contact past the settling time, the readings over it within 6 noise sigma and two
 # ADC steps), for an end the logs rest on at least END_STOP_MIN_RESTS times and
@@ -97,7 +107,10 @@ def floor_for(rname: str, norm: ChannelNorm) -> float:
     never below MAPPED_FLOOR x the largest seen. On rig f1 a fresh closed-loop healthy log took the
     kinematic residual to 0.93 x a threshold set at 1.25 x (BENCHMARKS.md, "The kinematic residual";
     measured before the benchmark plant's accelerometer artefact was fixed, which made part of it).
-    Every threshold is also at least evaluate.min_threshold (4 clipped samples)."""
+    The pressures against the opening: OPENING_FLOOR. Every threshold is also at least
+    evaluate.min_threshold (4 clipped samples)."""
+    if rname in OPENING:
+        return OPENING_FLOOR
     return MAPPED_FLOOR if norm.error_map is not None or rname == KINEMATIC else 1.25
 
 
@@ -239,11 +252,14 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
               false_alarm_hours: float = DEFAULT_FALSE_ALARM_HOURS, tuning: FilterTuning | None = None,
               source: str = "pneudiag fit", progress: Callable[[str], None] | None = None,
               error_map: bool = True, ar_order: int = DEFAULT_ORDER,
-              max_tail_shape: float | None = None, model_error: bool = True) -> tuple[Calibration, list[str]]:
+              max_tail_shape: float | None = None, model_error: bool = True,
+              opening: bool = True) -> tuple[Calibration, list[str]]:
     """A calibration from healthy ``logs`` (name, actuator log, valve null or None), and notes.
 
     ``model_error``: choose the detection filter's relative flow and force errors on these logs
     (``choose_model_error``) unless ``tuning`` is given with them set.
+
+    ``opening``: test the pressure residuals against the commanded opening too (engine.opening).
 
     ``error_map``: learn each residual's systematic model error, scale and colour on these logs
     and take them out before the CUSUMs (engine.modelerror); ``ar_order`` is the whitening
@@ -263,8 +279,10 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         preps = [prepare(act, model, null_v, end_stops) for _, act, null_v in logs]
     if model_error:
         tuning = choose_model_error(model, preps, tuning)
-    # the kinematic residual (engine.kinematic) is learnt with the others where both readings are logged
-    base = Calibration(tuning=tuning, false_alarm_hours=false_alarm_hours, source=source, kinematic=True)
+    # the kinematic residual (engine.kinematic) and the pressures against the opening (engine.opening)
+    # are learnt with the others where their readings are logged
+    base = Calibration(tuning=tuning, false_alarm_hours=false_alarm_hours, source=source, kinematic=True,
+                       opening=opening)
     diag = Diagnoser(rig, load_rules(), base, keep_traces=False)
     per_log = []  # (filter, residual names, raw residuals, prior states, commanded opening, mask)
     seconds = 0.0
@@ -300,6 +318,9 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         if rname in maps:
             norms[rname] = ChannelNorm(error_map=maps[rname])
             continue
+        if rname in OPENING:  # built from the pressure residuals as detection sees them (below), already scaled
+            norms[rname] = ChannelNorm()
+            continue
         values = np.concatenate([r[~mask, rnames.index(rname)] for gen, rnames, r, zs, u, mask in per_log
                                  if rname in rnames])
         values = values[np.isfinite(values)]
@@ -313,6 +334,9 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         w = Whitener(diag.model, [norms[n].error_map for n in gen.residual_names], gen.F)
         if w.any:
             x[:, :m] = w.push(np.ascontiguousarray(x[:, :m]), zs, u, mask)
+        for name, source in zip(OPENING, OPENING_SOURCES):
+            if name in rnames:
+                x[:, rnames.index(name)] = opening_columns(x, [rnames.index(source)], u)[:, 0]
         x_logs.append((rnames, x, mask))
     hours = seconds / 3600.0
     peaks: dict[tuple[str, str], list[np.ndarray]] = {}
@@ -320,6 +344,8 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         for j, rname in enumerate(rnames):
             g, _ = cusum_run(x[:, j], mask, K_MEAN, K_VAR, np.zeros(3), evaluate.CLIP)
             for i, kind in enumerate(KINDS):
+                if kind == "var" and rname in OPENING:  # it would repeat the pressure residual's (engine.opening)
+                    continue
                 peaks.setdefault((rname, kind), []).append(excursion_peaks(g[:, i]))
     # The budget is the actuator's: any of its statistics may raise the one false alarm per
     # false_alarm_hours, so each gets 1 / len(peaks) of it (Bonferroni; they are correlated,
@@ -327,12 +353,20 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     per_statistic_hours = false_alarm_hours * len(peaks)
 
     def shape_for(rname: str) -> float:
+        if rname in OPENING:
+            # A CUSUM of increments with a negative drift has excursion maxima with an exponential
+            # tail (Cramer-Lundberg); the slow statistics against the opening have few, long
+            # excursions in a few minutes, to which a fitted shape is noise.
+            return 0.0
         return evaluate.MAX_TAIL_SHAPE if max_tail_shape is None else max_tail_shape
 
     for (rname, kind), chunks in peaks.items():
         h = calibrate_threshold(np.concatenate(chunks), hours, per_statistic_hours, max_shape=shape_for(rname),
                                 floor=floor_for(rname, norms[rname]), kind=kind)
         setattr(norms[rname], f"h_{kind}", h)
+    for rname in OPENING:
+        if rname in norms:
+            norms[rname].h_var = math.inf  # not tested
     firmness = threshold_firmness(peaks, x_logs, hours, per_statistic_hours, norms, shape_for)
     if firmness is not None:
         notes.append(firmness)
@@ -341,7 +375,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
                      f"{false_alarm_hours:g} h extrapolate {false_alarm_hours / hours:.0f} x beyond what was seen; "
                      f"{MIN_HOURS_WARNING * 60:.0f} min or more of healthy logs, over the profiles the rig runs, make them firmer")
     cal = Calibration(norms, base.tuning, false_alarm_hours, hours, source, kinematic=KINEMATIC in norms,
-                      end_stops=end_stops)
+                      end_stops=end_stops, opening=any(n in norms for n in OPENING))
     notes.extend(stop_notes)
     return cal, notes
 

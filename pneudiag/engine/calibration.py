@@ -29,6 +29,8 @@ class Calibration:
     # Each end stop's position reading while the piston rests on it, and its tolerance
     # (engine.calibrate.learn_end_stops): low_m, low_tol_m, high_m, high_tol_m, where learnt.
     end_stops: dict = field(default_factory=dict)
+    # The pressure residuals against the commanded opening (engine.opening) are tested: set by `calibrate`.
+    opening: bool = False
 
     @property
     def calibrated(self) -> bool:
@@ -47,6 +49,7 @@ class Calibration:
                        "force_error": t.force_error},
             "residuals": {name: n.to_dict() for name, n in sorted(self.norms.items())},
             **({"kinematic": True} if self.kinematic else {}),
+            **({"opening": True} if self.opening else {}),
             **({"end_stops": dict(self.end_stops)} if self.end_stops else {}),
         }
 
@@ -56,7 +59,7 @@ class Calibration:
         norms = {name: ChannelNorm.from_dict(v) for name, v in d.get("residuals", {}).items()}
         return cls(norms, tuning, float(d.get("false_alarm_hours", DEFAULT_FALSE_ALARM_HOURS)),
                    float(d.get("healthy_hours", 0.0)), str(d.get("source", "rig file")), bool(d.get("kinematic", False)),
-                   {k: float(v) for k, v in d.get("end_stops", {}).items()})
+                   {k: float(v) for k, v in d.get("end_stops", {}).items()}, bool(d.get("opening", False)))
 
 
 def _is_builtin(rig: Rig) -> bool:

@@ -44,6 +44,7 @@ from .kinematic import kinematic_run
 from . import evaluate
 from .evaluate import K_MEAN, K_VAR
 from .modelerror import WHITEN_WORK, normalise_whiten_into
+from .opening import opening_into
 from .monitor import ARMED, GAP_FACTOR
 from .stages import _cusum_block_into, causal_mask_into, plausibility_counts
 from .workarrays import layout_size, take, take2
@@ -60,13 +61,14 @@ C_NULL, C_HALF, C_PATM, C_STROKE, C_DT, C_HOLD, C_GAP, C_KMEAN, C_KVAR, C_WHITEN
 F_SLOTS = ("const", "params", "F", "q", "r", "scale", "mean", "std", "beta", "gamma", "ar", "sd", "lo", "hi", "h",
            "mstate", "clock", "pl_max", "pl_min", "z", "P", "whist", "ht", "hu", "hY", "hzs", "hsupply", "g", "peak",
            "times", "xout", "kconst", "kst", "kP", "kxr", "kar", "work")
-I_SLOTS = ("cols_used", "mcounts", "pl_n", "pl_low", "wcounts", "hend", "last_zero", "count", "crossout", "handled")
+I_SLOTS = ("cols_used", "mcounts", "pl_n", "pl_low", "wcounts", "hend", "last_zero", "count", "crossout", "handled",
+           "osrc")
 B_SLOTS = ("used", "active", "hmask", "fired", "maskout", "krm", "bwork")
 (FS_CONST, FS_PARAMS, FS_F, FS_Q, FS_R, FS_SCALE, FS_MEAN, FS_STD, FS_BETA, FS_GAMMA, FS_AR, FS_SD, FS_LO, FS_HI, FS_H,
  FS_MSTATE, FS_CLOCK, FS_PLMAX, FS_PLMIN, FS_Z, FS_P, FS_WHIST, FS_HT, FS_HU, FS_HY, FS_HZS, FS_HSUPPLY, FS_G, FS_PEAK,
  FS_TIMES, FS_XOUT, FS_KCONST, FS_KST, FS_KP, FS_KXR, FS_KAR, FS_WORK) = range(len(F_SLOTS))
 (IS_COLSUSED, IS_MCOUNTS, IS_PLN, IS_PLLOW, IS_WCOUNTS, IS_HEND, IS_LASTZERO, IS_COUNT, IS_CROSSOUT,
- IS_HANDLED) = range(len(F_SLOTS), len(F_SLOTS) + len(I_SLOTS))
+ IS_HANDLED, IS_OSRC) = range(len(F_SLOTS), len(F_SLOTS) + len(I_SLOTS))
 BS_USED, BS_ACTIVE, BS_HMASK, BS_FIRED, BS_MASKOUT, BS_KRM, BS_BWORK = range(len(F_SLOTS) + len(I_SLOTS),
                                                                             len(F_SLOTS) + len(I_SLOTS) + len(B_SLOTS))
 RING = ("ht", "hu", "hY", "hzs", "hsupply", "hmask")  # History's rows, (cap, ...)
@@ -106,7 +108,7 @@ def frame_buffer(max_n: int, width: int) -> np.ndarray:
 def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, active, mean, std, beta, gamma, ar, sd,
                lo, hi, h, mstate, clock, mcounts, pl_n, pl_low, pl_max, pl_min, z, P, whist, wcounts, ht, hu, hY, hmask, hzs,
                hsupply, hend, g, last_zero, fired, peak, times, count, xout, maskout, crossout, kconst, kst, kP, kxr, kar,
-               krm, work, bwork, judge):
+               krm, osrc, work, bwork, judge):
     """One armed push of samples t (n,) with readings R[:, cols[c]] (SI) for each of INPUTS;
     with ``judge`` False, a latched monitor's (the filter, mask and ring buffer go on, the
     CUSUMs are not run: Monitor._evaluate does nothing when latched).
@@ -116,10 +118,13 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
     (m, 3, 2) are left in xout, maskout and crossout (read after CROSSED). NOT_HANDLED leaves
     every state array as it was. kconst (8,): the kinematic residual's constants (KinematicResidual.
     constants, then its healthy mean and std), empty where the monitor has none; kst, kP, kxr, kar,
-    krm its state (engine.kinematic). work, bwork: the step's work arrays (work_sizes), bwork's
-    first xout.shape[0] entries all False (the filter's mask: it tracks through masked samples)."""
+    krm its state (engine.kinematic). osrc: the columns of x the pressures against the opening are
+    built on (engine.opening; empty where the monitor has none). work, bwork: the step's work
+    arrays (work_sizes), bwork's first xout.shape[0] entries all False (the filter's mask: it
+    tracks through masked samples)."""
     n = t.shape[0]
-    m = cols_used.shape[0] + (1 if kconst.shape[0] > 0 else 0)
+    m_kin = cols_used.shape[0] + (1 if kconst.shape[0] > 0 else 0)
+    m = m_kin + osrc.shape[0]
     # Monitor.push / _process: in order (NaN compares False) and no interval longer than GAP_FACTOR dt
     prev = times[1]
     if n == 0 or n > xout.shape[0] or not (times[0] == prev):
@@ -198,9 +203,16 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
         kinematic_run(kx, ka, mask, kconst[0], kconst[1], kconst[2], kconst[3], kconst[4], kconst[5], kst, kP, kxr,
                       kar, krm, kin)
         for i in range(n):
-            for j in range(m - 1):
+            for j in range(m_kin - 1):
                 xk[i, j] = x[i, j]
-            xk[i, m - 1] = (kin[i] - kconst[6]) / kconst[7]
+            xk[i, m_kin - 1] = (kin[i] - kconst[6]) / kconst[7]
+    elif osrc.shape[0] > 0:
+        for i in range(n):
+            for j in range(m_kin):
+                xk[i, j] = x[i, j]
+    if osrc.shape[0] > 0:  # ResidualStage.finish's columns against the opening, after those
+        opening_into(xk, osrc, u, xk, m_kin)
+    if m > cols_used.shape[0]:
         x = xk
     # History.append
     cap = ht.shape[0]
@@ -261,7 +273,7 @@ def _monitor_step(t, R, cols, Fb, Ib, Bb, row, judge):
         _slot(Ib, row, IS_COUNT), _slot(Fb, row, FS_XOUT).reshape((maxn, mk)), _slot(Bb, row, BS_MASKOUT),
         _slot(Ib, row, IS_CROSSOUT).reshape((mk, 3, 2)), _slot(Fb, row, FS_KCONST), _slot(Fb, row, FS_KST),
         _slot(Fb, row, FS_KP).reshape((3, 3)), _slot(Fb, row, FS_KXR), _slot(Fb, row, FS_KAR), _slot(Bb, row, BS_KRM),
-        _slot(Fb, row, FS_WORK), _slot(Bb, row, BS_BWORK), judge)
+        _slot(Ib, row, IS_OSRC), _slot(Fb, row, FS_WORK), _slot(Bb, row, BS_BWORK), judge)
     if code != NOT_HANDLED:
         _slot(Ib, row, IS_HANDLED)[0] += 1
     return code
@@ -337,7 +349,7 @@ class FastPath:
         self.i = {"cols_used": np.flatnonzero(gen.used), "mcounts": (msk, "_counts"), "pl_n": (pl, "_n"),
                   "pl_low": (pl, "_low"), "wcounts": (wh, "counts"), "hend": (hist, "_end"),
                   "last_zero": (cus, "last_zero"), "count": (mon, "_count"), "crossout": np.zeros((m, 3, 2), np.int64),
-                  "handled": np.zeros(1, np.int64)}
+                  "handled": np.zeros(1, np.int64), "osrc": np.array(stage.opening_src, dtype=np.int64)}
         self.b = {"used": gen.used, "active": np.array(wh.active, dtype=np.bool_), "hmask": (hist, "mask"),
                   "fired": (cus, "fired"), "maskout": np.zeros(self.max_n, np.bool_),
                   "krm": (kin, "rm_ring") if kin is not None else np.ones(kstate["kxr"].size, np.bool_),

@@ -41,6 +41,8 @@ Alarms, the latch and re-arm rule (the same in both modes):
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -557,8 +559,11 @@ class Monitor:
         for r in self._traces:
             if r[5] is not None:
                 g[r[0]: r[0] + len(r[5])] = r[5]  # a stretch run again after a re-arm overwrites
-        stats = {f"{nm}:{k}": g[:, j, i] for j, nm in enumerate(self.names) for i, k in enumerate(("up", "down", "var"))}
-        thresholds = {k: self.diag.calibration.norm(k.split(":")[0]).threshold(k.split(":")[1]) for k in stats}
+        thr = lambda nm, k: self.diag.calibration.norm(nm).threshold(k)  # noqa: E731
+        # an infinite threshold is a statistic not tested (engine.opening's variance): not shown
+        stats = {f"{nm}:{k}": g[:, j, i] for j, nm in enumerate(self.names) for i, k in enumerate(("up", "down", "var"))
+                 if math.isfinite(thr(nm, k))}
+        thresholds = {key: thr(*key.split(":")) for key in stats}
         return Traces(t, sig, {nm: x[:, j] for j, nm in enumerate(self.names)}, stats, thresholds, mask)
 
 

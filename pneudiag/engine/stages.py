@@ -226,7 +226,17 @@ class ResidualStage:
             self.kin = KinematicResidual(diagnoser.rig.sensors, dt)
             self.names = self.gen.residual_names + [NAME]
         else:
-            self.names = self.gen.residual_names
+            self.names = list(self.gen.residual_names)
+        # engine.opening: the chamber-pressure residuals against the commanded opening, where the
+        # calibration has them and both pressures are logged
+        self.opening_src = np.zeros(0, dtype=np.int64)
+        if diagnoser.calibration.opening:
+            from . import opening
+
+            src = opening.sources_in(self.gen.residual_names)
+            if src:
+                self.opening_src = np.array(src, dtype=np.int64)
+                self.names = self.names + list(opening.NAMES)
         self._z: np.ndarray | None = None
         self._P: np.ndarray | None = None
 
@@ -294,6 +304,10 @@ class ResidualStage:
             n = self.diagnoser.calibration.norm(self.names[-1])
             k = (self.kin.push(block.Y[:, 0], block.Y[:, 3], block.mask) - n.mean) / n.std
             x = np.column_stack([x, k])
+        if len(self.opening_src):
+            from .opening import opening_columns
+
+            x = np.column_stack([x, opening_columns(x, self.opening_src, block.u_open)])
         return x, zs, innov, svar
 
 

@@ -1,0 +1,142 @@
+"""The chamber-pressure residuals against the commanded opening (engine.opening): the columns, their
+calibration, the rig file, and the valve faults they find on an independent plant that the
+residuals alone miss."""
+
+from __future__ import annotations
+
+import math
+import sys
+import tomllib
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pneudiag.engine import opening
+from pneudiag.engine.calibrate import OPENING_FLOOR, calibrate
+from pneudiag.engine.calibration import Calibration
+from pneudiag.engine.pipeline import Diagnoser
+from pneudiag.engine.rules import load_rules
+from pneudiag.model.params import Rig
+from pneudiag.rigfile import dump_rig, rig_from_dict
+from pneudiag.sim.simulate import SimConfig, simulate
+
+RIG = Rig()
+PLANT = replace(RIG, valve=replace(RIG.valve, critical_pressure_ratio=0.3, spool_time_constant_s=0.008))
+
+
+def test_the_columns_are_the_clipped_scaled_product_and_nan_without_a_command():
+    x = np.array([[0.5, 1.0, -2.0], [3.0, -1.0, 0.1], [np.nan, 1.0, 0.6], [1.0, 1.0, 1.0]])
+    u = np.array([0.3, -0.6, 0.5, np.nan])
+    z = opening.opening_columns(x, [0, 2], u)
+    s = opening.SCALE
+    assert z[0, 0] == pytest.approx(s * 0.5) and z[0, 1] == pytest.approx(-s * 1.5)  # -2 * 0.3 / 0.3, clipped
+    assert z[1, 0] == pytest.approx(-s * opening.Z_CLIP) and z[1, 1] == pytest.approx(s * 0.1 * -0.6 / 0.3)
+    assert np.isnan(z[2, 0]) and z[2, 1] == pytest.approx(s * 0.6 * 0.5 / 0.3)
+    assert np.isnan(z[3]).all()  # no command logged: not tested
+
+
+def test_sources_need_both_chamber_pressures():
+    assert opening.sources_in(["kalman.position", "kalman.pressure_p", "kalman.pressure_n"]) == [1, 2]
+    assert opening.sources_in(["kalman.position", "kalman.pressure_p"]) == []
+
+
+@pytest.fixture(scope="module")
+def calibrated():
+    logs = []
+    for i, seed in enumerate((31, 32)):
+        log, _ = simulate(PLANT, SimConfig(profile=("track", "square")[i], duration_s=20.0, seed=seed, frequency_hz=0.4))
+        logs.append((f"h{seed}", log.actuator(), None))
+    with_opening, _ = calibrate(logs, RIG)
+    without, _ = calibrate(logs, RIG, opening=False)
+    return logs, with_opening, without
+
+
+def test_calibration_learns_their_mean_thresholds_and_leaves_their_variance_untested(calibrated):
+    logs, cal, without = calibrated
+    assert cal.opening and not without.opening
+    assert set(opening.NAMES) <= set(cal.norms) and not set(opening.NAMES) & set(without.norms)
+    diag = Diagnoser(replace(RIG, calibration=cal.to_dict()), load_rules(), keep_traces=True)
+    traces = [diag.diagnose_actuator(a, "h").traces for _, a, _ in logs]
+    for name in opening.NAMES:
+        n = cal.norm(name)
+        assert math.isinf(n.h_var) and n.error_map is None and (n.mean, n.std) == (0.0, 1.0)
+        for kind in ("up", "down"):  # at least OPENING_FLOOR x the largest excursion on these healthy logs
+            peak = max(float(np.max(tr.statistics[f"{name}:{kind}"])) for tr in traces)
+            assert peak > 0.0 and n.threshold(kind) >= OPENING_FLOOR * peak * (1 - 1e-9), (name, kind)
+    res = diag.diagnose_actuator(logs[0][1], "h")
+    assert res.status == "healthy" and "opening.pressure_p:up" in res.traces.statistics
+    assert "opening.pressure_p:var" not in res.traces.statistics  # not tested, not shown
+
+
+def test_they_round_trip_through_the_rig_file(calibrated):
+    _, cal, _ = calibrated
+    rig = rig_from_dict(tomllib.loads(dump_rig(replace(RIG, calibration=cal.to_dict()))))
+    again = Calibration.from_dict(rig.calibration)
+    assert again.opening
+    for name in opening.NAMES:
+        assert math.isinf(again.norm(name).h_var)
+        assert again.norm(name).h_up == pytest.approx(cal.norm(name).h_up)
+
+
+def test_an_older_calibration_without_them_runs_as_before(calibrated):
+    logs, cal, without = calibrated
+    d = cal.to_dict()
+    d.pop("opening")
+    old = Calibration.from_dict(d)
+    assert not old.opening
+    diag = Diagnoser(replace(RIG, calibration=old.to_dict()), load_rules(), keep_traces=True)
+    res = diag.diagnose_actuator(logs[1][1], "h")
+    assert not any(k.startswith("opening.") for k in res.traces.statistics)
+
+
+# An independent plant (benchmarks/foreign, rig f2: 20 mm bore), commissioned as the detection
+# suite does it: nameplate, `identify` and calibration on 3 min of healthy logs of mixed profiles.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+
+@pytest.fixture(scope="module")
+def foreign_f2():
+    from detection_foreign import HEALTHY_ORDER, TRAIN_LOG_S, fit_foreign
+    from foreign import benchmark_rigs, simulate_log, LogSpec
+    from pneudiag.engine.calibrate import commission
+
+    rig = benchmark_rigs((2,))["f2"]
+    fitted, info = fit_foreign(rig, 3.0)
+    assert info["fit"] == "ok" and fitted.calibration.get("opening")
+    logs = [(f"train{i}", simulate_log(rig, LogSpec(HEALTHY_ORDER[i % 4], TRAIN_LOG_S, seed=50_000 + i))[0].actuator(),
+             rig.nameplate.null_V) for i in range(info["train_logs"])]
+    without, _ = commission(logs, replace(fitted, calibration={}), opening=False)
+    return rig, fitted, without
+
+
+def _analyse(rig_model, log):
+    from pneudiag.analysis import Analyzer
+
+    return list(Analyzer(rig_model, load_rules(), keep_traces=False).analyze_log(log, "t"))[0]
+
+
+def test_a_valve_gain_loss_the_residuals_miss_is_found_against_the_opening(foreign_f2):
+    """The suite's f2 closed-loop sine-tracking log with a 30 % valve gain loss at 8 s: the residuals'
+    CUSUMs stay quiet (so they did before engine.opening: BENCHMARKS.md); against the commanded
+    opening the loss is found within 0.5 s of its onset and named."""
+    from foreign import Fault, LogSpec, simulate_log
+
+    rig, fitted, without = foreign_f2
+    log, _ = simulate_log(rig, LogSpec("track-sine", 20.0, 96_364, (Fault("valve", "valve", "gain_loss", 8.0, 0.3),)))
+    res = _analyse(fitted, log)
+    assert res.status == "faulty"
+    f = res.faults[0]
+    assert (f.cls, f.component, f.kind) == ("valve", "valve", "gain_loss")
+    assert 8.0 <= f.detected_s <= 8.5 and f.evidence[0].startswith("opening.pressure_"), (f.detected_s, f.evidence[0])
+    assert _analyse(without, log).status == "healthy"
+
+
+def test_a_healthy_log_of_another_profile_stays_healthy(foreign_f2):
+    from foreign import LogSpec, simulate_log
+
+    rig, fitted, _ = foreign_f2
+    log, _ = simulate_log(rig, LogSpec("sine", 60.0, 70_003))
+    res = _analyse(fitted, log)
+    assert res.status == "healthy" and not res.faults
