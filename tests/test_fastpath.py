@@ -164,7 +164,7 @@ def mapped():
     for i, seed in enumerate((31, 32)):
         log, _ = simulate(PLANT, SimConfig(profile=("track", "square")[i], duration_s=20.0, seed=seed, frequency_hz=0.4))
         logs.append((f"h{seed}", log.actuator(), None))
-    cal, _ = calibrate(logs, RIG)
+    cal, _ = calibrate(logs, RIG, opening=True)
     assert any(cal.norm(n).error_map is not None for n in ("kalman.pressure_p", "kalman.pressure_n"))
     assert cal.opening  # and the pressures against the opening (engine.opening), which the step computes too
     return Diagnoser(replace(RIG, calibration=cal.to_dict()), load_rules(), keep_traces=False)
@@ -185,8 +185,8 @@ def kinematic():
     for i, profile in enumerate(("square", "sine", "track", "track-sine")):
         log, _ = simulate(RIG, SimConfig(profile=profile, duration_s=15.0, seed=40 + i))
         logs.append((f"h{i}", log.actuator(), None))
-    cal, _ = calibrate(logs, RIG)
-    assert cal.kinematic and "kinematic.position" in cal.norms
+    cal, _ = calibrate(logs, RIG, opening=True)
+    assert cal.kinematic and "kinematic.position" in cal.norms and cal.opening
     return Diagnoser(replace(RIG, calibration=cal.to_dict()), load_rules(), keep_traces=False)
 
 

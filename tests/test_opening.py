@@ -48,8 +48,8 @@ def calibrated():
     for i, seed in enumerate((31, 32)):
         log, _ = simulate(PLANT, SimConfig(profile=("track", "square")[i], duration_s=20.0, seed=seed, frequency_hz=0.4))
         logs.append((f"h{seed}", log.actuator(), None))
-    with_opening, _ = calibrate(logs, RIG)
-    without, _ = calibrate(logs, RIG, opening=False)
+    with_opening, _ = calibrate(logs, RIG, opening=True)
+    without, _ = calibrate(logs, RIG)  # off by default (engine.calibrate.OPENING_DEFAULT)
     return logs, with_opening, without
 
 
@@ -103,11 +103,12 @@ def foreign_f2():
     from pneudiag.engine.calibrate import commission
 
     rig = benchmark_rigs((2,))["f2"]
-    fitted, info = fit_foreign(rig, 3.0)
-    assert info["fit"] == "ok" and fitted.calibration.get("opening")
+    without, info = fit_foreign(rig, 3.0)  # the default calibration: no test against the opening
+    assert info["fit"] == "ok" and not without.calibration.get("opening")
     logs = [(f"train{i}", simulate_log(rig, LogSpec(HEALTHY_ORDER[i % 4], TRAIN_LOG_S, seed=50_000 + i))[0].actuator(),
              rig.nameplate.null_V) for i in range(info["train_logs"])]
-    without, _ = commission(logs, replace(fitted, calibration={}), opening=False)
+    fitted, _ = commission(logs, replace(without, calibration={}), opening=True)
+    assert fitted.calibration.get("opening")
     return rig, fitted, without
 
 

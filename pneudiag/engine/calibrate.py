@@ -40,6 +40,10 @@ MAPPED_FLOOR = 2.0
 # runs). So their tail is taken as exponential (calibrate's shape_for) and their threshold is at
 # least 3 x the largest healthy excursion (BENCHMARKS.md, "The residuals against the opening").
 OPENING_FLOOR = 3.0
+# Off unless asked for (calibrate's ``opening``; benchmarks/detection.py --opening): on a healthy
+# 10 min closed-loop log of the foreign rig f3 the test crossed its threshold in a fast stroke
+# (benchmarks/analyze_foreign.py --rig 3; BENCHMARKS.md), though the suites' 300 s logs stayed below.
+OPENING_DEFAULT = False
 # The end stops' readings (engine.stages.END_STOP_SETTLE_S): learnt from the samples resting on
 # a stop (in contact past the settling time, the readings over it within 6 noise sigma and two
 # ADC steps), for an end the logs rest on at least END_STOP_MIN_RESTS times and
@@ -253,13 +257,14 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
               source: str = "pneudiag fit", progress: Callable[[str], None] | None = None,
               error_map: bool = True, ar_order: int = DEFAULT_ORDER,
               max_tail_shape: float | None = None, model_error: bool = True,
-              opening: bool = True) -> tuple[Calibration, list[str]]:
+              opening: bool | None = None) -> tuple[Calibration, list[str]]:
     """A calibration from healthy ``logs`` (name, actuator log, valve null or None), and notes.
 
     ``model_error``: choose the detection filter's relative flow and force errors on these logs
     (``choose_model_error``) unless ``tuning`` is given with them set.
 
-    ``opening``: test the pressure residuals against the commanded opening too (engine.opening).
+    ``opening``: test the pressure residuals against the commanded opening too (engine.opening);
+    None: OPENING_DEFAULT (off: the note there says why).
 
     ``error_map``: learn each residual's systematic model error, scale and colour on these logs
     and take them out before the CUSUMs (engine.modelerror); ``ar_order`` is the whitening
@@ -282,7 +287,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     # the kinematic residual (engine.kinematic) and the pressures against the opening (engine.opening)
     # are learnt with the others where their readings are logged
     base = Calibration(tuning=tuning, false_alarm_hours=false_alarm_hours, source=source, kinematic=True,
-                       opening=opening)
+                       opening=OPENING_DEFAULT if opening is None else opening)
     diag = Diagnoser(rig, load_rules(), base, keep_traces=False)
     per_log = []  # (filter, residual names, raw residuals, prior states, commanded opening, mask)
     seconds = 0.0
