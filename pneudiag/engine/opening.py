@@ -15,6 +15,8 @@ model error does not have. The test is the CUSUM of the product (a matched filte
 fed to the mean CUSUMs like any residual (k = 0.5 on z is k = 0.5 / SCALE = 0.2 on x s / S_REF:
 tuned for theta s / S_REF ~ 0.4). Its variance statistic would only repeat the pressure
 residual's, so calibration leaves its threshold infinite. Causal and stateless per sample.
+Off unless the calibration asks for it (engine.calibrate.OPENING_DEFAULT: a single fast stroke at
+full opening can still carry it over its threshold).
 
 Measured before it was built (dev runs on the independent rigs f1 and f4, one open- and one
 closed-loop log per fault; BENCHMARKS.md "The residuals against the opening"): against the largest
