@@ -42,7 +42,7 @@ Alarms, the latch and re-arm rule (the same in both modes):
 from __future__ import annotations
 
 import math
-
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,6 +56,7 @@ from .supply import SupplyDrop
 GAP_FACTOR = 1.5  # as io.read's default: an interval this many dt long skipped at least one sample
 NEAR_S = 0.5  # crossings this soon after the first are reported with it (Finding.residuals)
 LOOKBACK_S = 60.0
+PIPELINE_DEPTH = 2  # Monitor(pipelined=True): pieces the filter thread may be ahead of the evaluation
 OUTSIDE_NOTE = 0.05  # say so when more of a log than this lies outside the calibrated operating range
 MAX_GAPS_KEPT = 100
 BASELINE_S = 5.0  # isolate.BASELINE_S: healthy readings before the onset for the signal tests
@@ -172,7 +173,7 @@ class Monitor:
             from concurrent.futures import ThreadPoolExecutor
 
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"pneudiag-filter-{actuator}")
-        self._inflight: tuple | None = None
+        self._inflight: deque = deque()  # pieces submitted to the filter, not yet evaluated, oldest first
         # The armed (or latched) step in one compiled call (engine.fastpath), once started; not
         # with traces (kept per piece by the stages) nor pipelined (analyze's whole-log pushes
         # gain nothing from it).
@@ -334,18 +335,25 @@ class Monitor:
         first = Block(t[:1], u[:1], Y[:1], np.zeros(1, dtype=bool)) if restart else None
         if self._pool is None:
             return self._finish_piece(t, sig, block, self.stage.run_filter(block, first), restart)
-        job = self._pool.submit(self.stage.run_filter, block, first)
-        events = self._drain()  # the piece before this one, while the filter runs over this one
-        self._inflight = (t, sig, block, job, restart)
+        self._inflight.append((t, sig, block, self._pool.submit(self.stage.run_filter, block, first), restart))
+        # Evaluate the oldest pieces while the filter runs over the newer ones. PIPELINE_DEPTH pieces
+        # stay queued for the filter: with one, the filter thread idled whenever evaluating a piece
+        # took longer than filtering the next (a chunk is cut into pieces of unequal size).
+        events = []
+        while len(self._inflight) > PIPELINE_DEPTH:
+            events += self._drain_one()
         return events
 
-    def _drain(self) -> list[dict]:
-        """Evaluate the piece whose filter is running or done (pipelined), if any."""
-        if self._inflight is None:
-            return []
-        t, sig, block, job, restart = self._inflight
-        self._inflight = None
+    def _drain_one(self) -> list[dict]:
+        t, sig, block, job, restart = self._inflight.popleft()
         return self._finish_piece(t, sig, block, job.result(), restart)
+
+    def _drain(self) -> list[dict]:
+        """Evaluate every piece whose filter is running or done (pipelined), oldest first."""
+        events = []
+        while self._inflight:
+            events += self._drain_one()
+        return events
 
     def _finish_piece(self, t, sig, block, filtered, restart) -> list[dict]:
         n = len(t)
