@@ -142,17 +142,23 @@ def _clip_row(Mf, Vf, lo, hi, mc, vc):
 @njit(cache=True, inline="always")
 def _whiten_sample(j, rk, masked, mc, vc, beta, gamma, ar, sd, hist):
     """`whiten` of channel j's residual rk at one sample with clipped feature rows mc, vc (NaN if masked)."""
-    p = ar.shape[1]
-    if masked or not np.isfinite(rk):
-        for i in range(p):
-            hist[j, i] = 0.0
-        return np.nan
     mu = 0.0
     for i in range(mc.shape[0]):
         mu += beta[j, i] * mc[i]
     var = 0.0
     for i in range(vc.shape[0]):
         var += gamma[j, i] * vc[i]
+    return _whiten_mapped(j, rk, masked, mu, var, ar, sd, hist)
+
+
+@njit(cache=True, inline="always")
+def _whiten_mapped(j, rk, masked, mu, var, ar, sd, hist):
+    """`_whiten_sample` with the map's mean mu and variance var of this sample already formed."""
+    p = ar.shape[1]
+    if masked or not np.isfinite(rk):
+        for i in range(p):
+            hist[j, i] = 0.0
+        return np.nan
     x = (rk - mu) / math.sqrt(max(var, VAR_FLOOR))
     pred = 0.0
     for i in range(p):
@@ -188,9 +194,11 @@ def _outside(Mf, Vf, lo, hi):
     return False
 
 
+MAX_CHANNELS = 4  # a filter's residual channels: at most the four sensors (lpv.SENSORS)
 # normalise_whiten_into's scratch: the prior and the model's derivative (NZ each), the feature
-# rows and their clipped copies (N_MEAN + N_VAR each)
-WHITEN_WORK = 2 * NZ + 2 * (N_MEAN + N_VAR)
+# rows and their clipped copies (N_MEAN + N_VAR each), the training range widened by _outside's
+# margin (2 (N_MEAN + N_VAR)), and each channel's map mean and variance (2 MAX_CHANNELS)
+WHITEN_WORK = 2 * NZ + 4 * (N_MEAN + N_VAR) + 2 * MAX_CHANNELS
 
 
 @njit(cache=True, nogil=True)
@@ -213,11 +221,19 @@ def normalise_whiten_into(innov, svar, cols, mean, std, zs, u_open, P, F, stroke
     nothing (engine.fastpath's one-sample push)."""
     n = innov.shape[0]
     m = cols.shape[0]
+    nf = N_MEAN + N_VAR
     f5, z = work[:NZ], work[NZ:2 * NZ]
     o = 2 * NZ
-    mf, vf = work[o:o + N_MEAN], work[o + N_MEAN:o + N_MEAN + N_VAR]
-    o += N_MEAN + N_VAR
-    mc, vc = work[o:o + N_MEAN], work[o + N_MEAN:o + N_MEAN + N_VAR]
+    mf, vf = work[o:o + N_MEAN], work[o + N_MEAN:o + nf]
+    o += nf
+    mc, vc = work[o:o + N_MEAN], work[o + N_MEAN:o + nf]
+    o += nf
+    lo_m, hi_m = work[o:o + nf], work[o + nf:o + 2 * nf]
+    o += 2 * nf
+    mu, var = work[o:o + MAX_CHANNELS], work[o + MAX_CHANNELS:o + 2 * MAX_CHANNELS]
+    for i in range(nf):  # _outside's bounds, once per call: the same values, so the same verdicts
+        margin = 0.05 * max(hi[i] - lo[i], 1e-9)
+        lo_m[i], hi_m[i] = lo[i] - margin, hi[i] + margin
     for k in range(n):
         for j in range(m):
             c = cols[j]
@@ -227,12 +243,56 @@ def normalise_whiten_into(innov, svar, cols, mean, std, zs, u_open, P, F, stroke
         _feature_row(z, u_open[k], P, F, stroke, f5, mf, vf)
         if not mask[k]:
             counts[0] += 1
-            if _outside(mf, vf, lo, hi):
+            if _outside_bounds(mf, vf, lo_m, hi_m):
                 counts[1] += 1
         _clip_row(mf, vf, lo, hi, mc, vc)
+        _map_rows(m, mc, vc, beta, gamma, mu, var)
         for j in range(m):
             if active[j]:
-                x[k, j] = _whiten_sample(j, x[k, j], mask[k], mc, vc, beta, gamma, ar, sd, hist)
+                x[k, j] = _whiten_mapped(j, x[k, j], mask[k], mu[j], var[j], ar, sd, hist)
+
+
+@njit(cache=True, inline="always")
+def _outside_bounds(Mf, Vf, lo_m, hi_m):
+    """`_outside` with the margins already applied to the bounds (lo - margin, hi + margin)."""
+    nm = Mf.shape[0]
+    for i in range(nm + Vf.shape[0]):
+        f = Mf[i] if i < nm else Vf[i - nm]
+        if f < lo_m[i] or f > hi_m[i]:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _map_rows(m, mc, vc, beta, gamma, mu, var):
+    """mu[j] = beta[j] . mc and var[j] = gamma[j] . vc for the m (<= MAX_CHANNELS) channels, each
+    sum in _whiten_sample's order (so the same arithmetic), the channels' sums interleaved: four
+    independent chains of additions instead of one after the other, which were latency-bound
+    (the fused pass 550-580 to 415-430 ns a sample with the bounds of _outside_bounds)."""
+    m0, m1, m2, m3 = 0.0, 0.0, 0.0, 0.0
+    for i in range(mc.shape[0]):
+        a = mc[i]
+        if m > 0:
+            m0 += beta[0, i] * a
+        if m > 1:
+            m1 += beta[1, i] * a
+        if m > 2:
+            m2 += beta[2, i] * a
+        if m > 3:
+            m3 += beta[3, i] * a
+    v0, v1, v2, v3 = 0.0, 0.0, 0.0, 0.0
+    for i in range(vc.shape[0]):
+        a = vc[i]
+        if m > 0:
+            v0 += gamma[0, i] * a
+        if m > 1:
+            v1 += gamma[1, i] * a
+        if m > 2:
+            v2 += gamma[2, i] * a
+        if m > 3:
+            v3 += gamma[3, i] * a
+    mu[0], mu[1], mu[2], mu[3] = m0, m1, m2, m3
+    var[0], var[1], var[2], var[3] = v0, v1, v2, v3
 
 
 @dataclass
