@@ -165,9 +165,10 @@ class Monitor:
         self.isolated = False
         self._traces: list = []
         self.notes: list[str] = []
-        # Pipelined (analyze): the compiled filter over a piece runs on a thread (it holds no
-        # interpreter lock) while this thread evaluates the piece before it; the events of a push
-        # then come with the next push or at close(). Not for watch, whose decisions must not wait.
+        # Pipelined (analyze): the compiled filter over the newest pieces runs on a thread (it holds
+        # no interpreter lock) while this thread evaluates the pieces before them (PIPELINE_DEPTH
+        # behind); the events of a push then come with a later push or at close(). Not for watch,
+        # whose decisions must not wait.
         self._pool = None
         if pipelined:
             from concurrent.futures import ThreadPoolExecutor
