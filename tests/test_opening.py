@@ -89,6 +89,15 @@ def test_an_older_calibration_without_them_runs_as_before(calibrated):
     diag = Diagnoser(replace(RIG, calibration=old.to_dict()), load_rules(), keep_traces=True)
     res = diag.diagnose_actuator(logs[1][1], "h")
     assert not any(k.startswith("opening.") for k in res.traces.statistics)
+    # ... and the residuals they share are the same with and without them: the kinematic column,
+    # which the opening's columns follow, keeps its own healthy mean and std (it once took the last
+    # column's, the opening's mean 0 and std 1)
+    assert cal.norm("kinematic.position").std != pytest.approx(1.0)
+    new = Diagnoser(replace(RIG, calibration=cal.to_dict()), load_rules(), keep_traces=True).diagnose_actuator(
+        logs[1][1], "h")
+    assert set(res.traces.residuals) < set(new.traces.residuals)
+    for name, r in res.traces.residuals.items():
+        np.testing.assert_array_equal(new.traces.residuals[name], r, err_msg=name)
 
 
 # An independent plant (benchmarks/foreign, rig f2: 20 mm bore), commissioned as the detection

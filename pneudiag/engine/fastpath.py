@@ -40,6 +40,7 @@ import numpy as np
 from numba import njit
 
 from .ekf import NOMINAL_WORK, ekf_run_into
+from .kinematic import NAME as KIN_NAME
 from .kinematic import kinematic_run
 from . import evaluate
 from .evaluate import K_MEAN, K_VAR
@@ -329,7 +330,7 @@ class FastPath:
         work = work_sizes(self.max_n, int(np.count_nonzero(gen.used)), m, len(stage.z), len(gen.F))
         kin = stage.kin
         if kin is not None:
-            kn = diag.calibration.norm(mon.names[-1])
+            kn = diag.calibration.norm(KIN_NAME)  # by name: the opening's columns come after it
             kconst = np.concatenate([kin.constants, [kn.mean, kn.std]])
             kstate = {"kst": (kin, "st"), "kP": (kin, "P"), "kxr": (kin, "rx_ring"), "kar": (kin, "ra_ring")}
         else:

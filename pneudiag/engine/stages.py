@@ -224,6 +224,7 @@ class ResidualStage:
             from .kinematic import NAME, KinematicResidual
 
             self.kin = KinematicResidual(diagnoser.rig.sensors, dt)
+            self.kin_norm = diagnoser.calibration.norm(NAME)  # its healthy mean and std
             self.names = self.gen.residual_names + [NAME]
         else:
             self.names = list(self.gen.residual_names)
@@ -301,7 +302,7 @@ class ResidualStage:
         else:
             x = self.diagnoser.normalise(self.gen, innov, svar)
         if self.kin is not None:
-            n = self.diagnoser.calibration.norm(self.names[-1])
+            n = self.kin_norm
             k = (self.kin.push(block.Y[:, 0], block.Y[:, 3], block.mask) - n.mean) / n.std
             x = np.column_stack([x, k])
         if len(self.opening_src):
