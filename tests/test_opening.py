@@ -26,15 +26,38 @@ RIG = Rig()
 PLANT = replace(RIG, valve=replace(RIG.valve, critical_pressure_ratio=0.3, spool_time_constant_s=0.008))
 
 
-def test_the_columns_are_the_clipped_scaled_product_and_nan_without_a_command():
-    x = np.array([[0.5, 1.0, -2.0], [3.0, -1.0, 0.1], [np.nan, 1.0, 0.6], [1.0, 1.0, 1.0]])
-    u = np.array([0.3, -0.6, 0.5, np.nan])
-    z = opening.opening_columns(x, [0, 2], u)
-    s = opening.SCALE
-    assert z[0, 0] == pytest.approx(s * 0.5) and z[0, 1] == pytest.approx(-s * 1.5)  # -2 * 0.3 / 0.3, clipped
-    assert z[1, 0] == pytest.approx(-s * opening.Z_CLIP) and z[1, 1] == pytest.approx(s * 0.1 * -0.6 / 0.3)
-    assert np.isnan(z[2, 0]) and z[2, 1] == pytest.approx(s * 0.6 * 0.5 / 0.3)
+def test_the_columns_are_the_weighted_likelihood_ratio_and_nan_without_a_command():
+    x = np.array([[0.5, 1.0, -2.0], [3.0, -1.0, 0.1], [np.nan, 1.0, 0.6], [1.0, 1.0, 1.0], [1.0, 0.0, -1.0]])
+    u = np.array([0.3, -0.6, 0.5, np.nan, 0.1])
+    z = opening.opening_columns(x, [0, 2], u, np.full(5, 10.0), 0.0)
+    c, t = opening.C_LR, opening.THETA
+    assert c == pytest.approx(1.0 / (opening.S_REF * t))
+    # |s| >= S_REF: x / (theta s), x clipped at +-X_CLIP
+    assert z[0, 0] == pytest.approx(0.5 / (t * 0.3)) and z[0, 1] == pytest.approx(-1.5 / (t * 0.3))
+    assert z[1, 0] == pytest.approx(1.5 / (t * -0.6)) and z[1, 1] == pytest.approx(0.1 / (t * -0.6))
+    assert np.isnan(z[2, 0]) and z[2, 1] == pytest.approx(0.6 / (t * 0.5))
     assert np.isnan(z[3]).all()  # no command logged: not tested
+    # below S_REF the ratio's own weight, s / S_REF^2 / theta: small openings count little
+    assert z[4, 0] == pytest.approx(0.1 / (0.09 * t)) and z[4, 1] == pytest.approx(-0.1 / (0.09 * t))
+
+
+def test_a_full_opening_stroke_weighs_no_more_than_a_typical_opening():
+    """The weight psi peaks at S_REF and falls as S_REF / |s|: a long stroke at full opening, where the
+    model-error map leaves its largest transient bias, adds no more per sample than |s| = S_REF."""
+    s = np.linspace(-1.0, 1.0, 401)
+    z = opening.opening_columns(np.ones((s.size, 1)), [0], s, np.full(s.size, 10.0), 0.0)[:, 0]
+    peak = opening.C_LR
+    assert np.nanmax(np.abs(z)) == pytest.approx(peak)
+    assert np.abs(z[np.abs(s) >= 0.999]) == pytest.approx(peak * opening.S_REF)
+    assert (np.sign(z[s != 0]) == np.sign(s[s != 0])).all()
+
+
+def test_not_tested_while_a_run_settles():
+    """The first SETTLE_S of a filter run (a cold plant still filling its chambers) is not tested."""
+    t = np.arange(0.0, 6.0, 0.5) + 100.0
+    z = opening.opening_columns(np.ones((t.size, 1)), [0], np.full(t.size, 0.5), t, 100.0)[:, 0]
+    settling = t - 100.0 < opening.SETTLE_S
+    assert settling.sum() == 6 and np.isnan(z[settling]).all() and np.isfinite(z[~settling]).all()
 
 
 def test_sources_need_both_chamber_pressures():

@@ -289,7 +289,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     base = Calibration(tuning=tuning, false_alarm_hours=false_alarm_hours, source=source, kinematic=True,
                        opening=OPENING_DEFAULT if opening is None else opening)
     diag = Diagnoser(rig, load_rules(), base, keep_traces=False)
-    per_log = []  # (filter, residual names, raw residuals, prior states, commanded opening, mask)
+    per_log = []  # (filter, residual names, raw residuals, prior states, commanded opening, mask, times)
     seconds = 0.0
     for (name, _, _), prep in zip(logs, preps):
         if progress:
@@ -297,7 +297,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         stage = diag.residual_stage(prep.dt, prep.block.present)
         stage.start(prep.block)
         r, zs, _, _ = stage.push(prep.block)  # normalised by the uncalibrated defaults: mean 0, std 1
-        per_log.append((stage.gen, stage.names, r, zs, prep.block.u_open, prep.block.mask))
+        per_log.append((stage.gen, stage.names, r, zs, prep.block.u_open, prep.block.mask, prep.block.t))
         seconds += float((~prep.block.mask).sum()) * prep.dt
     if not per_log:
         return base, ["no healthy data to calibrate on"]
@@ -306,9 +306,9 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     maps: dict[str, ErrorMap] = {}
     if error_map:  # the Kalman residuals' model error; the kinematic residual has no model to be wrong
         feats = [Whitener(diag.model, [None] * len(gen.residual_names), gen.F).features(zs, u)
-                 for gen, _, r, zs, u, mask in per_log]
+                 for gen, _, r, zs, u, mask, _ in per_log]
         for rname in names:
-            rows = [(r[:, rnames.index(rname)], f, mask) for (gen, rnames, r, zs, u, mask), f in zip(per_log, feats)
+            rows = [(r[:, rnames.index(rname)], f, mask) for (gen, rnames, r, zs, u, mask, _), f in zip(per_log, feats)
                     if rname in gen.residual_names]
             if not rows:
                 continue
@@ -326,11 +326,11 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         if rname in OPENING:  # built from the pressure residuals as detection sees them (below), already scaled
             norms[rname] = ChannelNorm()
             continue
-        values = np.concatenate([r[~mask, rnames.index(rname)] for gen, rnames, r, zs, u, mask in per_log
+        values = np.concatenate([r[~mask, rnames.index(rname)] for gen, rnames, r, zs, u, mask, _ in per_log
                                  if rname in rnames])
         values = values[np.isfinite(values)]
         norms[rname] = ChannelNorm(mean=float(np.mean(values)), std=float(np.std(values)) or 1.0)
-    for gen, rnames, r, zs, u, mask in per_log:
+    for gen, rnames, r, zs, u, mask, t in per_log:
         x = np.empty_like(r)
         for j, rname in enumerate(rnames):
             n = norms[rname]
@@ -341,7 +341,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
             x[:, :m] = w.push(np.ascontiguousarray(x[:, :m]), zs, u, mask)
         for name, source in zip(OPENING, OPENING_SOURCES):
             if name in rnames:
-                x[:, rnames.index(name)] = opening_columns(x, [rnames.index(source)], u)[:, 0]
+                x[:, rnames.index(name)] = opening_columns(x, [rnames.index(source)], u, t, t[0])[:, 0]  # one run a log
         x_logs.append((rnames, x, mask))
     hours = seconds / 3600.0
     peaks: dict[tuple[str, str], list[np.ndarray]] = {}

@@ -212,7 +212,7 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
             for j in range(m_kin):
                 xk[i, j] = x[i, j]
     if osrc.shape[0] > 0:  # ResidualStage.finish's columns against the opening, after those
-        opening_into(xk, osrc, u, xk, m_kin)
+        opening_into(xk, osrc, u, t, clock[0], xk, m_kin)  # clock[0]: the filter run's start
     if m > cols_used.shape[0]:
         x = xk
     # History.append

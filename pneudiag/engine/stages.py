@@ -231,6 +231,7 @@ class ResidualStage:
         # engine.opening: the chamber-pressure residuals against the commanded opening, where the
         # calibration has them and both pressures are logged
         self.opening_src = np.zeros(0, dtype=np.int64)
+        self.t0 = math.nan  # the filter run's start: set by start() and a restart
         if diagnoser.calibration.opening:
             from . import opening
 
@@ -270,6 +271,7 @@ class ResidualStage:
         from .kalman import initial_state
 
         self.z, self.P = initial_state(self.diagnoser.model, block)
+        self.t0 = float(block.t[0])  # the filter run's start (engine.opening.SETTLE_S)
         self.whitener.reset()
         if self.kin is not None:
             self.kin.reset()
@@ -293,6 +295,7 @@ class ResidualStage:
         """``push``'s normalisation and whitening of ``run_filter``'s output, chunk after chunk in order."""
         innov, svar, zs = filtered
         if restarted:
+            self.t0 = float(block.t[0])  # restarted from this block's first readings (run_filter)
             self.whitener.reset()
             if self.kin is not None:
                 self.kin.reset()
@@ -308,7 +311,7 @@ class ResidualStage:
         if len(self.opening_src):
             from .opening import opening_columns
 
-            x = np.column_stack([x, opening_columns(x, self.opening_src, block.u_open)])
+            x = np.column_stack([x, opening_columns(x, self.opening_src, block.u_open, block.t, self.t0)])
         return x, zs, innov, svar
 
 
