@@ -357,6 +357,18 @@ def test_cli_start_rig_and_calibration_hook(log_files, tmp_path):
     assert np.isclose(rig.valve.null_V, 5.1, atol=0.01)
 
 
+def test_cli_switches_the_test_against_the_opening(log_files, tmp_path):
+    """`fit --opening-test / --no-opening-test` writes a calibration with or without the pressures'
+    test against the commanded opening (engine.opening)."""
+    for flag, want in (("--opening-test", True), ("--no-opening-test", False)):
+        out = tmp_path / f"{flag.strip('-')}.toml"
+        res = _run("fit", log_files["track.csv"], "-o", out, flag)
+        assert res.exit_code == 0, res.stderr
+        cal = load_rig(out).calibration
+        assert bool(cal.get("opening")) is want
+        assert ("opening.pressure_p" in cal["residuals"]) is want, sorted(cal["residuals"])
+
+
 def test_cli_says_what_a_declared_null_the_fit_contradicts_does_to_analyze(healthy, tmp_path):
     # TRUTH's null is 5.1 V; a logger that writes the nameplate's 5.0 V into every log would have
     # each of them diagnosed with that difference as a null shift (analyze uses the declared null).

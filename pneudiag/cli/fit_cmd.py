@@ -58,10 +58,12 @@ def declared_null_notes(pairs, result) -> list[str]:
             for null, names in declared.items()]
 
 
-def add_calibration(rig, logs, notes: list[str], false_alarm_hours: float = 100.0):
+def add_calibration(rig, logs, notes: list[str], false_alarm_hours: float = 100.0, opening: bool | None = None):
     """Detection thresholds learnt on the same healthy logs, written into ``rig.calibration``.
 
     ``logs`` are (name, ActuatorLog, valve null from the log's metadata or None) triples.
+    ``opening``: test the pressure residuals against the commanded opening (engine.opening);
+    None: engine.calibrate.OPENING_DEFAULT.
     """
     from ..engine.calibrate import commission
     from ..engine.calibration import Calibration
@@ -69,7 +71,7 @@ def add_calibration(rig, logs, notes: list[str], false_alarm_hours: float = 100.
     with err_console.status("calibrating detection thresholds on the healthy logs"):
         # The fitted rig has the identified null; the logs' metadata null is not used here.
         rig, cal_notes = commission([(name, act, None) for name, act, _ in logs], rig, source="pneudiag fit",
-                                    false_alarm_hours=false_alarm_hours)
+                                    false_alarm_hours=false_alarm_hours, opening=opening)
     cal = Calibration.from_dict(rig.calibration)
     notes.append(f"detection thresholds calibrated on {cal.healthy_hours * 60:.0f} min of healthy operation for one "
                  f"false alarm per {false_alarm_hours:g} h")
@@ -285,6 +287,11 @@ def fit_command(
     false_alarm_hours: float = typer.Option(100.0, "--false-alarm-hours", min=0.01,
                                             help="Hours of operation per false alarm the thresholds are calibrated for "
                                             "(one actuator, all its tests together)."),
+    opening_test: Optional[bool] = typer.Option(
+        None, "--opening-test/--no-opening-test",
+        help="Also test the chamber-pressure residuals against the commanded valve opening: finds more valve and "
+        "supply faults, sooner, but where the fitted model is least right it can raise false alarms. Default: off "
+        "(BENCHMARKS.md, 'The pressures against the opening as a likelihood ratio')."),
     fmt: str = typer.Option("text", "--format", help="text or json."),
     sensitivity: bool = typer.Option(False, "--sensitivity",
                                      help="Then measure the smallest sensor faults (bias, drift, gain, noise of each "
@@ -353,7 +360,7 @@ def fit_command(
                                                f"{', '.join(Path(n).name for n in result.logs_used)}").strip(" —"))
     if not no_calibrate:
         used = [p for p in pairs if p[0] in result.logs_used]
-        fitted_rig = add_calibration(fitted_rig, used, result.notes, false_alarm_hours)
+        fitted_rig = add_calibration(fitted_rig, used, result.notes, false_alarm_hours, opening_test)
     result.rig = fitted_rig
     save_rig(fitted_rig, output)
     sens = None

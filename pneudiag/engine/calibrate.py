@@ -40,9 +40,11 @@ MAPPED_FLOOR = 2.0
 # runs). So their tail is taken as exponential (calibrate's shape_for) and their threshold is at
 # least 3 x the largest healthy excursion (BENCHMARKS.md, "The residuals against the opening").
 OPENING_FLOOR = 3.0
-# Off unless asked for (calibrate's ``opening``; benchmarks/detection.py --opening): on a healthy
-# 10 min closed-loop log of the foreign rig f3 the test crossed its threshold in a fast stroke
-# (benchmarks/analyze_foreign.py --rig 3; BENCHMARKS.md), though the suites' 300 s logs stayed below.
+# Off unless asked for (calibrate's ``opening``, `fit --opening-test`, benchmarks/detection.py
+# --opening): it finds more valve and supply faults (quick foreign suite 96 -> 109 of 120), but on
+# the 10 min open-loop log of foreign rig f1, whose model is least right in its strokes, it raised a
+# false alarm at 95 s that the default does not (benchmarks/long_healthy.py; BENCHMARKS.md "The
+# pressures against the opening as a likelihood ratio"), and no false alarm is the target.
 OPENING_DEFAULT = False
 # The end stops' readings (engine.stages.END_STOP_SETTLE_S): learnt from the samples resting on
 # a stop (in contact past the settling time, the readings over it within 6 noise sigma and two

@@ -23,11 +23,13 @@ S_REF the penalty is larger than the ratio's (small openings tell little). psi i
 |s| = S_REF and falls as S_REF / |s| beyond, so a long stroke at full opening, where the
 model-error map leaves its largest transient bias, weighs no more than any other opening. Its
 variance statistic would only repeat the pressure residual's, so calibration leaves its
-threshold infinite. Causal and stateless per sample.
+threshold infinite. Causal: each sample alone, given when its filter run started (SETTLE_S).
 
 The first form, 2.5 clip(x s / 0.3, +-1.5) with the same k, weighed a sample by s: at full
 opening it was a sign test whose penalty did not grow with s, and one fast stroke of a healthy
 10 min log carried it over its threshold (BENCHMARKS.md "The residuals against the opening").
+Off unless the calibration asks for it (engine.calibrate.OPENING_DEFAULT says why; `fit
+--opening-test` turns it on).
 
 Measured before it was built (dev runs on the independent rigs f1 and f4, one open- and one
 closed-loop log per fault; BENCHMARKS.md "The residuals against the opening"): against the largest
