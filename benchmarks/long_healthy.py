@@ -1,0 +1,108 @@
+"""False alarms on long healthy logs of the independent plants, commissioned as a user does (issue #7).
+
+    python benchmarks/long_healthy.py [--rigs 1,2,3,4,5] [--minutes 10] [--profiles track,square]
+                                      [--work DIR] [--fit-args=--opening-test]
+
+The detection suite (benchmarks/detection.py) judges false alarms on 300 s logs. A long log
+meets more of a rig's operating points (dwells at every position, strokes at full opening) than
+3 min of commissioning can show, so a threshold that holds over a suite's logs can still be
+crossed once in 10 min. For each rig:
+
+1. writes, with benchmarks/foreign, the 3 min of healthy logs benchmarks/analyze_foreign.py uses
+   (six 30 s logs: moves, sine tracking, open-loop square and sine) and fits the rig with
+   `pneudiag fit` on them (``--fit-args`` passed on);
+2. writes one healthy log of --minutes per profile (seeds 99, 98, ...: none of them trained on),
+   and analyses each with `pneudiag analyze --format json`, as a user would;
+3. prints per log its verdict, the first alarm (kind, time, the statistics that crossed) and the
+   hours of healthy operation judged, and the false alarms in all.
+
+The work directory keeps the logs and the fitted rigs: a second run with the same --work reuses
+them (delete the rig file to refit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from analyze_foreign import TRAIN, _env, _foreign, _start_rig  # noqa: E402
+
+SEEDS = {"track": 99, "square": 98, "track-sine": 97, "sine": 96}
+
+
+def _fit(rig: int, work: Path, fit_args: list[str]) -> Path:
+    rig_file = work / f"f{rig}.toml"
+    if rig_file.exists():
+        return rig_file
+    train = []
+    for profile, seed in TRAIN:
+        p = work / f"train_{profile}_{seed}.csv"
+        if not p.exists():
+            _foreign(rig, profile, 30.0, seed, p)
+        train.append(str(p))
+    subprocess.run([sys.executable, "-m", "pneudiag", "fit", *train, "--rig", str(_start_rig(rig, work)),
+                    "-o", str(rig_file), *fit_args], env=_env(), check=True, capture_output=True)
+    return rig_file
+
+
+def _analyze(log: Path, rig_file: Path) -> dict:
+    run = subprocess.run([sys.executable, "-m", "pneudiag", "analyze", str(log), "--rig", str(rig_file),
+                          "--format", "json"], env=_env(), capture_output=True, text=True)
+    if run.returncode not in (0, 1):
+        raise RuntimeError(f"pneudiag analyze {log}: exit {run.returncode}: {run.stderr.strip()[-500:]}")
+    (res,) = json.loads(run.stdout)["results"]
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rigs", default="1,2,3,4,5")
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--profiles", default="track,square", help=f"of {', '.join(SEEDS)}")
+    ap.add_argument("--work", type=Path)
+    ap.add_argument("--fit-args", default="", help="extra arguments for `pneudiag fit`, as one string "
+                    "(--fit-args=--opening-test)")
+    args = ap.parse_args()
+    work = args.work or Path(tempfile.mkdtemp(prefix="pneudiag-long-healthy-"))
+    profiles = [p for p in args.profiles.split(",") if p]
+    unknown = [p for p in profiles if p not in SEEDS]
+    if unknown:
+        ap.error(f"--profiles: unknown {', '.join(unknown)} (use {', '.join(SEEDS)})")
+    t0 = time.perf_counter()
+    hours, alarms = 0.0, 0
+    print(f"| rig | profile | verdict | first alarm | at | statistics |")
+    print("|---|---|---|---|---|---|")
+    for rig in (int(r) for r in args.rigs.split(",")):
+        w = work / f"r{rig}"
+        w.mkdir(parents=True, exist_ok=True)
+        rig_file = _fit(rig, w, args.fit_args.split())
+        for profile in profiles:
+            log = w / f"long_{profile}.csv"
+            if not log.exists():
+                _foreign(rig, profile, 60.0 * args.minutes, SEEDS[profile], log)
+            res = _analyze(log, rig_file)
+            hours += res["duration_s"] / 3600.0
+            faults = res.get("faults") or []
+            if faults:
+                alarms += 1
+                f = faults[0]
+                print(f"| f{rig} | {profile} | {res['status']} | {f['class']}/{f['component']}/{f['kind']} | "
+                      f"{f['detected_s']:.3f} s | {', '.join(f.get('residuals', []))} |", flush=True)
+            else:
+                print(f"| f{rig} | {profile} | {res['status']} | | | |", flush=True)
+    print(f"\n{alarms} false alarm(s) in {hours:.2f} h of healthy logs ({time.perf_counter() - t0:.0f} s; "
+          f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; work dir {work})")
+
+
+if __name__ == "__main__":
+    main()
