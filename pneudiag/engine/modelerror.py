@@ -264,35 +264,31 @@ def _outside_bounds(Mf, Vf, lo_m, hi_m):
 
 
 @njit(cache=True, inline="always")
+def _dots4(m, W, c, out):
+    """out[j] = W[j] . c for the m (<= MAX_CHANNELS) rows of W, each sum in index order (as
+    _whiten_sample's), the rows' sums interleaved: four independent chains of additions instead of
+    one after the other, which were latency-bound."""
+    s0, s1, s2, s3 = 0.0, 0.0, 0.0, 0.0
+    for i in range(c.shape[0]):
+        a = c[i]
+        if m > 0:
+            s0 += W[0, i] * a
+        if m > 1:
+            s1 += W[1, i] * a
+        if m > 2:
+            s2 += W[2, i] * a
+        if m > 3:
+            s3 += W[3, i] * a
+    out[0], out[1], out[2], out[3] = s0, s1, s2, s3
+
+
+@njit(cache=True, inline="always")
 def _map_rows(m, mc, vc, beta, gamma, mu, var):
-    """mu[j] = beta[j] . mc and var[j] = gamma[j] . vc for the m (<= MAX_CHANNELS) channels, each
-    sum in _whiten_sample's order (so the same arithmetic), the channels' sums interleaved: four
-    independent chains of additions instead of one after the other, which were latency-bound
-    (the fused pass 550-580 to 415-430 ns a sample with the bounds of _outside_bounds)."""
-    m0, m1, m2, m3 = 0.0, 0.0, 0.0, 0.0
-    for i in range(mc.shape[0]):
-        a = mc[i]
-        if m > 0:
-            m0 += beta[0, i] * a
-        if m > 1:
-            m1 += beta[1, i] * a
-        if m > 2:
-            m2 += beta[2, i] * a
-        if m > 3:
-            m3 += beta[3, i] * a
-    v0, v1, v2, v3 = 0.0, 0.0, 0.0, 0.0
-    for i in range(vc.shape[0]):
-        a = vc[i]
-        if m > 0:
-            v0 += gamma[0, i] * a
-        if m > 1:
-            v1 += gamma[1, i] * a
-        if m > 2:
-            v2 += gamma[2, i] * a
-        if m > 3:
-            v3 += gamma[3, i] * a
-    mu[0], mu[1], mu[2], mu[3] = m0, m1, m2, m3
-    var[0], var[1], var[2], var[3] = v0, v1, v2, v3
+    """mu[j] = beta[j] . mc and var[j] = gamma[j] . vc for the m channels, the same arithmetic as
+    _whiten_sample's (the fused pass 550-580 to 415-430 ns a sample with the bounds of
+    _outside_bounds)."""
+    _dots4(m, beta, mc, mu)
+    _dots4(m, gamma, vc, var)
 
 
 @dataclass
