@@ -50,8 +50,11 @@ def _fit(rig: int, work: Path, fit_args: list[str]) -> Path:
         if not p.exists():
             _foreign(rig, profile, 30.0, seed, p)
         train.append(str(p))
-    subprocess.run([sys.executable, "-m", "pneudiag", "fit", *train, "--rig", str(_start_rig(rig, work)),
-                    "-o", str(rig_file), *fit_args], env=_env(), check=True, capture_output=True)
+    run = subprocess.run([sys.executable, "-m", "pneudiag", "fit", *train, "--rig", str(_start_rig(rig, work)),
+                          "-o", str(rig_file), *fit_args], env=_env(), capture_output=True, text=True)
+    if run.returncode != 0 or not rig_file.exists():
+        raise SystemExit(f"long_healthy: pneudiag fit of rig f{rig} failed (exit {run.returncode}): "
+                         f"{(run.stderr.strip().splitlines() or [''])[-1]}")
     return rig_file
 
 
@@ -59,7 +62,7 @@ def _analyze(log: Path, rig_file: Path) -> dict:
     run = subprocess.run([sys.executable, "-m", "pneudiag", "analyze", str(log), "--rig", str(rig_file),
                           "--format", "json"], env=_env(), capture_output=True, text=True)
     if run.returncode not in (0, 1):
-        raise RuntimeError(f"pneudiag analyze {log}: exit {run.returncode}: {run.stderr.strip()[-500:]}")
+        raise SystemExit(f"long_healthy: pneudiag analyze {log}: exit {run.returncode}: {run.stderr.strip()[-500:]}")
     (res,) = json.loads(run.stdout)["results"]
     return res
 
@@ -73,14 +76,14 @@ def main() -> None:
     ap.add_argument("--fit-args", default="", help="extra arguments for `pneudiag fit`, as one string "
                     "(--fit-args=--opening-test)")
     args = ap.parse_args()
-    work = args.work or Path(tempfile.mkdtemp(prefix="pneudiag-long-healthy-"))
     profiles = [p for p in args.profiles.split(",") if p]
     unknown = [p for p in profiles if p not in SEEDS]
     if unknown:
         ap.error(f"--profiles: unknown {', '.join(unknown)} (use {', '.join(SEEDS)})")
+    work = args.work or Path(tempfile.mkdtemp(prefix="pneudiag-long-healthy-"))
     t0 = time.perf_counter()
     hours, alarms = 0.0, 0
-    print(f"| rig | profile | verdict | first alarm | at | statistics |")
+    print("| rig | profile | verdict | first alarm | at | statistics |")
     print("|---|---|---|---|---|---|")
     for rig in (int(r) for r in args.rigs.split(",")):
         w = work / f"r{rig}"

@@ -36,7 +36,7 @@ MIN_HOURS_WARNING = 0.5
 MAPPED_FLOOR = 2.0
 # The pressures against the opening (engine.opening) are slow statistics: long excursions, few in
 # a few minutes, and a fresh log of another length and profile goes further (on the foreign rig
-# f3, 120 s closed-loop logs took them to 1.1-1.7 x the largest of the 3 min of training; dev
+# f3, 120 s closed-loop logs took the first form to 1.1-1.7 x the largest of the 3 min of training; dev
 # runs). So their tail is taken as exponential (calibrate's shape_for) and their threshold is at
 # least 3 x the largest healthy excursion (BENCHMARKS.md, "The residuals against the opening").
 OPENING_FLOOR = 3.0

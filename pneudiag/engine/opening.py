@@ -31,12 +31,13 @@ opening it was a sign test whose penalty did not grow with s, and one fast strok
 Off unless the calibration asks for it (engine.calibrate.OPENING_DEFAULT says why; `fit
 --opening-test` turns it on).
 
-Measured before it was built (dev runs on the independent rigs f1 and f4, one open- and one
-closed-loop log per fault; BENCHMARKS.md "The residuals against the opening"): against the largest
+Measured for the first form before it was built (dev runs on the independent rigs f1 and f4, one
+open- and one closed-loop log per fault; BENCHMARKS.md "The residuals against the opening"): against the largest
 value the statistic took on 12 fresh healthy logs of all four profiles, the larger of the two
 chambers' reached 8-76 x for a nominal valve gain loss, 2.6-380 x for a stuck spool, 8-32 x for a
 supply drop and 6-12 x for a null shift; 0.2-4 x for the leaks, whose flow does not follow the
-opening.
+opening. The form here was chosen on the quick foreign suite and 10 min healthy logs
+(BENCHMARKS.md "The pressures against the opening as a likelihood ratio").
 """
 
 from __future__ import annotations

@@ -295,7 +295,9 @@ class ResidualStage:
         """``push``'s normalisation and whitening of ``run_filter``'s output, chunk after chunk in order."""
         innov, svar, zs = filtered
         if restarted:
-            self.t0 = float(block.t[0])  # restarted from this block's first readings (run_filter)
+            # restarted from this block's first readings (run_filter); kept here, not read from the
+            # Monitor's CausalMask, whose clock a pipelined Monitor has moved on to later gaps by now
+            self.t0 = float(block.t[0])
             self.whitener.reset()
             if self.kin is not None:
                 self.kin.reset()
