@@ -81,8 +81,9 @@ def _run(diagnoser, log, sizes, fast):
     return events + m.closing_events, res.to_json(), state, handled / pushes
 
 
-def _same(diagnoser, log, sizes=(1,), min_share=0.5):
-    """Both paths on one log; the fast one must have decided most pushes (else it tests nothing)."""
+def _same(diagnoser, log, sizes=(1,), min_share=0.4):
+    """Both paths on one log; the fast one must have decided a good share of the pushes (else it tests
+    nothing; the first engine.stages.WARMUP_S, and as much after a time gap, go through the stages)."""
     ev_slow, res_slow, st_slow, _ = _run(diagnoser, log, list(sizes), fast=False)
     ev_fast, res_fast, st_fast, share = _run(diagnoser, log, list(sizes), fast=True)
     assert ev_fast == ev_slow

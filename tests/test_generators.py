@@ -65,11 +65,11 @@ def gappy(model, rig):
     row and a masked stretch."""
     prep = _prepared(model, rig, 3.0, seed=3)
     b = prep.block
-    assert not b.mask[600:].any()  # (prepare masks the start-up only)
+    assert not b.mask[1000:].any()  # (prepare masks the start-up only)
     Y, mask = b.Y.copy(), b.mask.copy()
-    Y[700:706, 1] = np.nan  # pressure_p drops out for 6 samples
-    Y[900, :] = np.nan  # a whole sample lost (not masked: the generators must cope)
-    mask[1100:1160] = True
+    Y[1100:1106, 1] = np.nan  # pressure_p drops out for 6 samples
+    Y[1300, :] = np.nan  # a whole sample lost (not masked: the generators must cope)
+    mask[1500:1560] = True
     prep.block = Block(b.t, b.u_open, Y, mask)
     return prep
 
@@ -92,8 +92,8 @@ def test_parity_windows_touching_gaps_are_nan(model, gappy):
     gen = ParityResidual(model, gappy.dt, gappy.block.present)
     x = gen.run(gappy.block)
     s = gen.warmup_samples
-    assert np.isnan(x[1100:1160 + s]).all() and np.isnan(x[700:706 + s]).all() and np.isnan(x[900:901 + s]).all()
-    assert np.isfinite(x[1160 + s]).all() and np.isfinite(x[706 + s]).all() and np.isfinite(x[901 + s]).all()
+    assert np.isnan(x[1500:1560 + s]).all() and np.isnan(x[1100:1106 + s]).all() and np.isnan(x[1300:1301 + s]).all()
+    assert np.isfinite(x[1560 + s]).all() and np.isfinite(x[1106 + s]).all() and np.isfinite(x[1301 + s]).all()
 
 
 @pytest.fixture(scope="module")
@@ -254,7 +254,7 @@ def real_gappy(real_model, real_rig):
     prep = _prepared(real_model, real_rig, 3.0, seed=5)
     b = prep.block
     Y = b.Y.copy()
-    Y[700:706, 1] = np.nan
+    Y[1100:1106, 1] = np.nan  # past the start-up mask
     prep.block = Block(b.t, b.u_open, Y, b.mask)
     return prep
 

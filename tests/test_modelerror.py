@@ -23,7 +23,11 @@ RIG = Rig()
 PLANT = replace(RIG, valve=replace(RIG.valve, critical_pressure_ratio=0.3, spool_time_constant_s=0.008))
 
 
-def _healthy(rig, seeds=(31, 32, 33)):
+def _healthy(rig, seeds=(31, 32, 33, 34, 35, 36)):
+    """30 s healthy logs, the three profiles in turn: each profile twice, so that the thresholds,
+    set on each log seen through maps fitted on the others (calibrate.CROSS_MIN_LOGS), see a profile
+    the maps know; with each profile once, the held-out log is a profile the maps never saw, and
+    the thresholds are set for that (test_three_profiles_once_set_thresholds_for_an_unseen_one)."""
     logs = []
     for i, seed in enumerate(seeds):
         profile = ("track", "square", "track-sine")[i % 3]
@@ -42,7 +46,7 @@ def mismatched():
 
 def test_the_likelihood_chooses_a_flow_error_only_where_the_model_is_not_the_plant(mismatched):
     model = Diagnoser(RIG, load_rules(), Calibration(), keep_traces=False).model
-    own = choose_model_error(model, [prepare(a, model, None) for _, a, _ in _healthy(RIG, (34,))], FilterTuning())
+    own = choose_model_error(model, [prepare(a, model, None) for _, a, _ in _healthy(RIG, (37,))], FilterTuning())
     _, with_map, _ = mismatched
     assert own.flow_error <= 0.05
     assert with_map.tuning.flow_error >= 0.1
@@ -54,7 +58,7 @@ def test_thresholds_under_model_error_shrink_with_the_map(mismatched):
         assert with_map.norm(name).error_map is not None and plain.norm(name).error_map is None
         worst = max(with_map.norm(name).threshold(k) for k in ("up", "down", "var"))
         before = max(plain.norm(name).threshold(k) for k in ("up", "down", "var"))
-        assert worst < 0.1 * before, (name, worst, before)  # the model error no longer sets them
+        assert worst < 0.2 * before, (name, worst, before)  # the model error no longer sets them (held out: ~1/9)
 
 
 def test_a_leak_the_plain_calibration_misses_is_detected_after_its_onset(mismatched):
@@ -69,6 +73,16 @@ def test_a_leak_the_plain_calibration_misses_is_detected_after_its_onset(mismatc
     assert 8.0 <= f.detected_s <= 9.0 and f.cls == "leakage", (f.label, f.detected_s)
     old = Diagnoser(replace(RIG, calibration=plain.to_dict()), load_rules(), keep_traces=False).diagnose_actuator(act, "leak")
     assert old.status == "healthy"  # what issue #7 found: the huge thresholds are blind to it
+
+
+def test_three_profiles_once_set_thresholds_for_an_unseen_one(mismatched):
+    """Three logs of three profiles: each held-out log is a profile its maps never saw, so the
+    thresholds are larger than with each profile twice, and the fit says they were held out."""
+    logs, with_map, _ = mismatched
+    once, notes = calibrate(logs[:3], RIG)
+    assert any("held-out residuals" in n and "3 fits" in n for n in notes)
+    for name in ("kalman.pressure_p", "kalman.pressure_n"):
+        assert once.norm(name).threshold("var") > with_map.norm(name).threshold("var"), name
 
 
 def test_the_map_round_trips_through_the_rig_file_table(mismatched):

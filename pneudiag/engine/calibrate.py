@@ -1,10 +1,11 @@
 """Calibrate detection on healthy logs: residual normalisation and CUSUM thresholds.
 
-For each residual the healthy mean and standard deviation are learnt (over the samples
-the model is trusted on), then every CUSUM of the normalised residual is run over all the
-healthy data and its threshold set for the asked mean time between false alarms
-(engine.evaluate.calibrate_threshold), the budget shared among the statistics so that the
-actuator as a whole meets it. The operating hours are the unmasked time.
+For each residual the healthy mean and standard deviation (or its model-error map) are learnt
+(over the samples the model is trusted on), then every CUSUM of the normalised residual is run
+over all the healthy data, each log seen through maps fitted without it (CROSS_MIN_LOGS), and its
+threshold set for the asked mean time between false alarms (engine.evaluate.calibrate_threshold),
+the budget shared among the statistics so that the actuator as a whole meets it. The operating
+hours are the unmasked time.
 """
 
 from __future__ import annotations
@@ -43,9 +44,25 @@ OPENING_FLOOR = 3.0
 # Off unless asked for (calibrate's ``opening``, `fit --opening-test`, benchmarks/detection.py
 # --opening): it finds more valve and supply faults (quick foreign suite 96 -> 109 of 120), but on
 # the 10 min open-loop log of foreign rig f1, whose model is least right in its strokes, it raised a
-# false alarm at 95 s that the default does not (benchmarks/long_healthy.py; BENCHMARKS.md "The
-# pressures against the opening as a likelihood ratio"), and no false alarm is the target.
+# false alarm at 95 s that the default does not, and still at 98 s with held-out thresholds
+# (benchmarks/long_healthy.py; BENCHMARKS.md "The pressures against the opening as a likelihood
+# ratio", "Held-out thresholds"), and no false alarm is the target.
 OPENING_DEFAULT = False
+# Thresholds are set on held-out residuals: with CROSS_MIN_LOGS healthy logs or more, each log is seen
+# through maps fitted on the others (at most CROSS_FOLDS fits, logs grouped round-robin), as a fresh
+# log of another profile will be seen. A map fitted on a log explains that log's model error better
+# than a new one's: in-sample, 3 min of training on foreign rig f1 gave thresholds of 22-57, and 10 min
+# healthy logs then crossed them at dwells (benchmarks/long_healthy.py). The held-out residuals
+# already carry the map's error on unseen data, so their floor is CROSS_FLOOR, not MAPPED_FLOOR
+# (BENCHMARKS.md, "Held-out thresholds").
+CROSS_MIN_LOGS = 3
+CROSS_FOLDS = 6
+CROSS_FLOOR = 1.25
+# A mapped residual's sign at an operating point the training did not show is not known: its two
+# mean statistics get thresholds of one order, each at least SIGN_FLOOR x the other. On foreign rig
+# f5 the chamber-n residual's upward threshold had come out at 36 against 706 downward, and five
+# healthy 120 s logs of the quick suite alarmed at dwells near the top of the stroke (BENCHMARKS.md).
+SIGN_FLOOR = 0.5
 # The end stops' readings (engine.stages.END_STOP_SETTLE_S): learnt from the samples resting on
 # a stop (in contact past the settling time, the readings over it within 6 noise sigma and two
 # ADC steps), for an end the logs rest on at least END_STOP_MIN_RESTS times and
@@ -104,8 +121,9 @@ def learn_end_stops(preps, stroke: float, noise_m: float, resolution_m: float) -
     return out, [("end stops (a reading off its stop's while resting there is judged, not masked): " + "; ".join(said))]
 
 
-def floor_for(rname: str, norm: ChannelNorm) -> float:
-    """The least threshold, as a multiple of the largest healthy excursion seen in training.
+def floor_for(rname: str, norm: ChannelNorm, held_out: bool = False) -> float:
+    """The least threshold, as a multiple of the largest healthy excursion seen in training
+    (``held_out``: the excursions of residuals seen through maps not fitted on them, CROSS_FLOOR).
 
     A mapped residual's tail is the rare fast transients the map leaves, few in a few minutes of
     training; the kinematic residual's, the abrupt stops and breakaways of a sticking piston, where
@@ -117,10 +135,13 @@ def floor_for(rname: str, norm: ChannelNorm) -> float:
     evaluate.min_threshold (4 clipped samples)."""
     if rname in OPENING:
         return OPENING_FLOOR
+    if held_out and norm.error_map is not None:
+        return CROSS_FLOOR
     return MAPPED_FLOOR if norm.error_map is not None or rname == KINEMATIC else 1.25
 
 
-def threshold_firmness(peaks, x_logs, hours: float, per_statistic_hours: float, norms, shape_for) -> str | None:
+def threshold_firmness(peaks, x_logs, hours: float, per_statistic_hours: float, norms, shape_for,
+                       held_out: bool = False) -> str | None:
     """How firm the thresholds are: each recalibrated on either half of the healthy logs (the
     even and the odd ones, or each log's two halves when there is one); the largest relative
     change says what the data pin down, and which statistic it is."""
@@ -141,7 +162,7 @@ def threshold_firmness(peaks, x_logs, hours: float, per_statistic_hours: float, 
             if not len(pk):
                 continue
             h_half = calibrate_threshold(pk, hours / 2, per_statistic_hours, max_shape=shape_for(rname),
-                                         floor=floor_for(rname, norms[rname]), kind=kind)
+                                         floor=floor_for(rname, norms[rname], held_out), kind=kind)
             h = norms[rname].threshold(kind)
             change = abs(h_half - h) / h
             if change > worst:
@@ -254,6 +275,43 @@ def choose_model_error(model, preps, tuning: FilterTuning) -> FilterTuning:
     return best
 
 
+def _detection_view(model, gen, rnames, r, zs, u, mask, t, norms) -> np.ndarray:
+    """One healthy log's residuals as detection sees them under ``norms``: normalised, through the
+    error maps and whitened, and the pressures against the opening built from them."""
+    x = np.empty_like(r)
+    for j, rname in enumerate(rnames):
+        n = norms[rname]
+        x[:, j] = (r[:, j] - n.mean) / n.std
+    m = len(gen.residual_names)
+    w = Whitener(model, [norms[n].error_map for n in gen.residual_names], gen.F)
+    if w.any:
+        x[:, :m] = w.push(np.ascontiguousarray(x[:, :m]), zs, u, mask)
+    for name, source in zip(OPENING, OPENING_SOURCES):
+        if name in rnames:
+            x[:, rnames.index(name)] = opening_columns(x, [rnames.index(source)], u, t, t[0])[:, 0]  # one run a log
+    return x
+
+
+def _folds(n_logs: int) -> list[list[int]]:
+    """The held-out groups of logs: round-robin into at most CROSS_FOLDS groups."""
+    k = min(n_logs, CROSS_FOLDS)
+    return [list(range(i, n_logs, k)) for i in range(k)]
+
+
+def _held_out_view(model, per_log, feats, norms, maps, ar_order, fold: list[int]) -> list:
+    """The logs of ``fold`` as detection sees them through error maps fitted on the other logs
+    (a channel whose map cannot be fitted without them keeps the map fitted on all)."""
+    held = dict(norms)
+    for rname in maps:
+        rows = [(r[:, rnames.index(rname)], f, mask) for j, ((gen, rnames, r, _zs, _u, mask, _t), f) in
+                enumerate(zip(per_log, feats)) if j not in fold and rname in gen.residual_names]
+        emap = fit_error_map([a for a, _, _ in rows], [f[0] for _, f, _ in rows], [f[1] for _, f, _ in rows],
+                             [~m & np.isfinite(a) for a, _, m in rows], ar_order) if rows else None
+        if emap is not None:
+            held[rname] = ChannelNorm(error_map=emap)
+    return [(per_log[i][1], _detection_view(model, *per_log[i], held), per_log[i][5]) for i in fold]
+
+
 def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *,
               false_alarm_hours: float = DEFAULT_FALSE_ALARM_HOURS, tuning: FilterTuning | None = None,
               source: str = "pneudiag fit", progress: Callable[[str], None] | None = None,
@@ -273,7 +331,9 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     filter's order. ``max_tail_shape`` caps the generalised Pareto shape of the threshold
     extrapolation (engine.evaluate; default MAX_TAIL_SHAPE). A mapped residual is close to white,
     but its tail is the rare fast transients the map leaves, and a few minutes of training see
-    few of them: its threshold is at least MAPPED_FLOOR x the largest healthy excursion.
+    few of them: its threshold is at least CROSS_FLOOR x the largest held-out excursion (with
+    CROSS_MIN_LOGS logs or more), else MAPPED_FLOOR x the largest in-sample one, and its up and
+    down thresholds are within 1 / SIGN_FLOOR of each other.
     Measured on the foreign suite (BENCHMARKS.md): an exponential tail without that floor gave
     thresholds of 17-100 and healthy alarms on 4 of 10 logs."""
     logs = list(logs)
@@ -319,7 +379,6 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
             if emap is not None:
                 maps[rname] = emap
     # the residuals as detection will see them: through the maps, else normalised by mean and std
-    x_logs = []
     norms: dict[str, ChannelNorm] = {}
     for rname in names:
         if rname in maps:
@@ -332,22 +391,17 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
                                  if rname in rnames])
         values = values[np.isfinite(values)]
         norms[rname] = ChannelNorm(mean=float(np.mean(values)), std=float(np.std(values)) or 1.0)
-    for gen, rnames, r, zs, u, mask, t in per_log:
-        x = np.empty_like(r)
-        for j, rname in enumerate(rnames):
-            n = norms[rname]
-            x[:, j] = (r[:, j] - n.mean) / n.std
-        m = len(gen.residual_names)
-        w = Whitener(diag.model, [norms[n].error_map for n in gen.residual_names], gen.F)
-        if w.any:
-            x[:, :m] = w.push(np.ascontiguousarray(x[:, :m]), zs, u, mask)
-        for name, source in zip(OPENING, OPENING_SOURCES):
-            if name in rnames:
-                x[:, rnames.index(name)] = opening_columns(x, [rnames.index(source)], u, t, t[0])[:, 0]  # one run a log
-        x_logs.append((rnames, x, mask))
+    # the healthy residuals the thresholds are set on (CROSS_MIN_LOGS): held out, else in-sample
+    held_out = bool(maps) and len(per_log) >= CROSS_MIN_LOGS
+    if held_out:
+        x_cal = [v for fold in _folds(len(per_log)) for v in _held_out_view(diag.model, per_log, feats, norms, maps,
+                                                                           ar_order, fold)]
+    else:
+        x_cal = [(rnames, _detection_view(diag.model, gen, rnames, r, zs, u, mask, t, norms), mask)
+                 for gen, rnames, r, zs, u, mask, t in per_log]
     hours = seconds / 3600.0
     peaks: dict[tuple[str, str], list[np.ndarray]] = {}
-    for rnames, x, mask in x_logs:
+    for rnames, x, mask in x_cal:
         for j, rname in enumerate(rnames):
             g, _ = cusum_run(x[:, j], mask, K_MEAN, K_VAR, np.zeros(3), evaluate.CLIP)
             for i, kind in enumerate(KINDS):
@@ -369,14 +423,20 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
 
     for (rname, kind), chunks in peaks.items():
         h = calibrate_threshold(np.concatenate(chunks), hours, per_statistic_hours, max_shape=shape_for(rname),
-                                floor=floor_for(rname, norms[rname]), kind=kind)
+                                floor=floor_for(rname, norms[rname], held_out), kind=kind)
         setattr(norms[rname], f"h_{kind}", h)
+    firmness = threshold_firmness(peaks, x_cal, hours, per_statistic_hours, norms, shape_for, held_out)
+    for rname, n in norms.items():
+        if n.error_map is not None and rname not in OPENING:
+            n.h_up, n.h_down = max(n.h_up, SIGN_FLOOR * n.h_down), max(n.h_down, SIGN_FLOOR * n.h_up)
     for rname in OPENING:
         if rname in norms:
             norms[rname].h_var = math.inf  # not tested
-    firmness = threshold_firmness(peaks, x_logs, hours, per_statistic_hours, norms, shape_for)
     if firmness is not None:
         notes.append(firmness)
+    if held_out:
+        notes.append(f"thresholds set on held-out residuals: each of the {len(per_log)} healthy logs seen through "
+                     f"model-error maps fitted without it ({min(len(per_log), CROSS_FOLDS)} fits)")
     if hours < MIN_HOURS_WARNING:
         notes.append(f"only {hours * 60:.0f} min of healthy operation: thresholds for one false alarm per "
                      f"{false_alarm_hours:g} h extrapolate {false_alarm_hours / hours:.0f} x beyond what was seen; "

@@ -37,7 +37,10 @@ MAX_PISTON_SPEED_M_PER_S = 5.0  # faster than any pneumatic piston: a jump this 
 # sensor (or something holding the piston short of its stop), and it is judged, not masked.
 END_STOP_SETTLE_S = 0.02
 RING_MAX = 256  # the contact test's ring of recent readings (the settling window, up to 12.8 kHz)
-WARMUP_S = 0.5  # the filter's initial transient (its slowest healthy mode settles within it)
+# The filter's initial transient, masked: its slowest healthy mode settles within it, and so does a
+# piston started from rest that breaks away in stick-slip (foreign rig f1's open-loop sine: the
+# position residual biased for 0.4 s after a 0.5 s mask; BENCHMARKS.md, "Held-out thresholds").
+WARMUP_S = 1.0
 
 
 @njit(cache=True)
