@@ -435,8 +435,10 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     if firmness is not None:
         notes.append(firmness)
     if held_out:
+        k = min(len(per_log), CROSS_FOLDS)
+        without = "it" if k == len(per_log) else f"its group (the logs dealt into {k} groups)"
         notes.append(f"thresholds set on held-out residuals: each of the {len(per_log)} healthy logs seen through "
-                     f"model-error maps fitted without it ({min(len(per_log), CROSS_FOLDS)} fits)")
+                     f"model-error maps fitted without {without} ({k} fits)")
     if hours < MIN_HOURS_WARNING:
         notes.append(f"only {hours * 60:.0f} min of healthy operation: thresholds for one false alarm per "
                      f"{false_alarm_hours:g} h extrapolate {false_alarm_hours / hours:.0f} x beyond what was seen; "
