@@ -72,7 +72,7 @@ def test_a_reading_off_its_stop_is_not_masked(square, learnt):
     for ends, expect_judged in ((None, False), (stops, True)):
         m = CausalMask(stroke, dt, True, ends)
         m.restart(float(t[0]), after_gap=False)
-        mask = m.push(t, biased["position"], Y)
+        mask = m.push(t, biased["position"], np.full(len(t), np.nan), Y)  # no command: the limit-cycle test idle
         # truly resting (not yet leaving the stop, which the last of the contact stretch is)
         rest = (t >= onset + 0.05) & (t <= b) & (np.abs(square["position"] - stops["high_m"]) < 1e-4)
         assert rest.sum() > 100

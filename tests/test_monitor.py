@@ -105,14 +105,43 @@ def test_the_end_stop_mask_is_causal_and_held_after_contact():
     t = np.arange(len(x)) * dt
     m = CausalMask(0.2, dt, True)
     m.restart(-10.0, after_gap=False)  # start-up long past
-    whole = m.push(t, x, Y)
+    u = np.full(len(x), np.nan)  # no command: the limit-cycle test stays idle
+    whole = m.push(t, x, u, Y)
     near = np.flatnonzero(x < 1e-3)
     assert not whole[: near[0]].any()  # nothing before the contact: the mask never looks ahead
     assert whole[near[0]: near[-1] + 51].all() and not whole[near[-1] + 52:].any()
     m2 = CausalMask(0.2, dt, True)
     m2.restart(-10.0, after_gap=False)
-    pieces = np.concatenate([m2.push(t[a:a + 13], x[a:a + 13], Y[a:a + 13]) for a in range(0, len(x), 13)])
+    pieces = np.concatenate([m2.push(t[a:a + 13], x[a:a + 13], u[a:a + 13], Y[a:a + 13]) for a in range(0, len(x), 13)])
     assert (pieces == whole).all()
+
+
+def test_a_loop_in_a_limit_cycle_is_masked_and_counted_but_a_braked_step_is_not():
+    dt = 1e-3
+    t = np.arange(8000) * dt
+    # 0-3 s: the valve banging limit to limit at 8 Hz (16 reversals a second); 3-5 s: tracking
+    # within the valve's range; at 5 s a step that saturates one way for 0.3 s and brakes at the
+    # other limit for 0.1 s, then tracking again
+    u = 0.3 * np.sin(2 * np.pi * 0.5 * t)
+    cycle = t < 3.0
+    u[cycle] = np.where(np.sin(2 * np.pi * 8.0 * t[cycle]) >= 0, 1.0, -1.0)
+    u[(t >= 5.0) & (t < 5.3)] = 1.0
+    u[(t >= 5.3) & (t < 5.4)] = -1.0
+    x = np.full(len(t), 0.1)  # mid-stroke: no contact
+    Y = np.full((len(t), 4), 1.0)
+    m = CausalMask(0.2, dt, True)
+    m.restart(-10.0, after_gap=False)
+    mask = m.push(t, x, u, Y)
+    on = np.flatnonzero(mask)
+    assert 0.2 < t[on[0]] < 0.6  # a few reversals in: causal, so not from the first sample
+    assert mask[(t > 0.6) & (t < 3.0)].all()
+    assert 3.0 < t[on[-1]] < 4.5  # released as the running rate decays after the cycle ends
+    assert not mask[t >= 4.5].any()  # one saturated step braked at the other limit is no limit cycle
+    assert m.counts["loop oscillation"] == len(on) and m.reasons(len(t))["loop oscillation"] > 0.3
+    m2 = CausalMask(0.2, dt, True)
+    m2.restart(-10.0, after_gap=False)
+    pieces = np.concatenate([m2.push(t[a:a + 77], x[a:a + 77], u[a:a + 77], Y[a:a + 77]) for a in range(0, len(t), 77)])
+    assert (pieces == mask).all()
 
 
 def test_out_of_order_and_repeated_samples_are_dropped_and_counted(diagnoser):
@@ -166,3 +195,15 @@ def test_the_filter_continued_chunk_by_chunk_matches_filterpy_step(diagnoser):
     raw = np.column_stack([(ref[:, j] - diagnoser.calibration.norm(n).mean) / diagnoser.calibration.norm(n).std
                            for j, n in enumerate(gen.residual_names)])
     assert np.allclose(x, raw, rtol=1e-6, atol=1e-6)
+
+
+def test_a_limit_cycle_is_reported_not_judged(diagnoser):
+    # the valve driven limit to limit at 8 Hz for the whole log: a loop hunting in a limit cycle,
+    # so nothing past the start-up is judged, and the log has no verdict (an error that says why)
+    name, channels, t, sig = _log(None, profile="square", duration=4.0, seed=2, amplitude_v=5.0, frequency_hz=8.0)
+    m = Monitor(diagnoser, name, channels, file="x")
+    m.push(t, sig)
+    res = m.close()
+    assert res.masked_reasons["loop oscillation"] > 0.5
+    assert any("control loop oscillated" in n and "limit cycle" in n for n in res.notes)
+    assert res.status == "error" and not res.faults and "loop oscillation" in res.error

@@ -9,7 +9,8 @@ all in order on the stages' own state arrays (updated in place, which is what ke
 interchangeable at any push):
 
     engine_arrays           u = clip((valve_cmd - null) / half_range, -1, 1), Y in lpv.SENSORS order
-    CausalMask.push         stages.causal_mask_into (start-up, end-stop contact and its hold, missing)
+    CausalMask.push         stages.causal_mask_into (start-up, end-stop contact and its hold, limit cycle,
+                            missing)
     Plausibility.push       stages.plausibility_counts
     ResidualStage           ekf.ekf_run_into from (z, P), then modelerror.normalise_whiten_into (a
                             calibration with a model-error map) or Diagnoser.normalise's
@@ -175,7 +176,7 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
     for i in range(x_pos.shape[0]):
         x_pos[i] = R[i, cols[1]]
     contact, held = contact[:x_pos.shape[0]], held[:x_pos.shape[0]]
-    causal_mask_into(t, x_pos, Y, const[C_STROKE], const[C_DT], int(const[C_HOLD]), mstate, clock, mcounts, mask,
+    causal_mask_into(t, x_pos, u, Y, const[C_STROKE], const[C_DT], int(const[C_HOLD]), mstate, clock, mcounts, mask,
                      contact, held)
     # Plausibility.CHANNELS: pressure_p, pressure_n, supply_pressure, position
     pcols = (cols[2], cols[3], cols[5], cols[1])

@@ -329,7 +329,7 @@ class Monitor:
         u, Y = engine_arrays(sig, n, self.model, self.null)
         restart = getattr(self, "_restart_pending", False)
         self._restart_pending = False
-        mask = self.masker.push(t, sig.get("position"), Y)
+        mask = self.masker.push(t, sig.get("position"), u, Y)
         self.plaus.push(sig, self.model.p_atm)
         supply = sig.get("supply_pressure") if self.has_supply else None
         block = Block(t, u, Y, mask, supply)
@@ -519,6 +519,10 @@ class Monitor:
                              "the model-error map is held at its edge; calibrating on healthy logs of this kind of run "
                              "(`pneudiag fit`) makes the verdict firmer")
         res.notes += self.notes
+        if self.started and (n_osc := self.masker.counts.get("loop oscillation", 0)):
+            res.notes.append(f"the control loop oscillated for {n_osc * self.dt:.1f} s in all: the valve banged from one limit "
+                             "to the other several times a second (a limit cycle); those samples were not judged. A loop "
+                             "that hunts: check the controller's gains, and the friction if it is new")
         if "velocity" in self.signal_channels:
             res.notes.append("the velocity channel is read but not used: the observers estimate the velocity from "
                              "position, pressures and acceleration")

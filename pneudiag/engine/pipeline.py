@@ -87,7 +87,7 @@ def prepare(act: ActuatorLog, model: ActuatorModel, null_v: float | None = None,
     u_open, Y = engine_arrays(act.signals, n, model, null)
     masker = CausalMask(model.stroke, dt, act.has("position"), end_stops)
     masker.restart(float(t[0]) if n else 0.0, after_gap=False)
-    mask = masker.push(t, act["position"] if act.has("position") else None, Y)
+    mask = masker.push(t, act["position"] if act.has("position") else None, u_open, Y)
     channels = [ch for ch in ("valve_cmd",) + SENSORS if act.has(ch)]
     return Prepared(Block(t, u_open, Y, mask, supply_input(act.signals)), dt, channels, masker.reasons(n), null)
 

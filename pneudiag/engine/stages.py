@@ -4,8 +4,8 @@
 through the same stages (engine.monitor), so the chunking never changes a result:
 
 - ``CausalMask``: where the model is not trusted (filter start-up, end-stop contact held
-  ``END_STOP_DILATE_S`` after the contact ends, samples with no sensor reading). Causal: a
-  sample's mask depends on it and on earlier samples only.
+  ``END_STOP_DILATE_S`` after the contact ends, a control loop in a limit cycle, samples with
+  no sensor reading). Causal: a sample's mask depends on it and on earlier samples only.
 - ``ResidualStage``: the Kalman filter (kalman.KalmanResidual's compiled kernel), continued
   from the state (z, P) the previous chunk ended in, then the Diagnoser's normalisation.
 - ``CusumStage``: the CUSUMs of evaluate.cusum_run continued from their state, and the first
@@ -41,6 +41,20 @@ RING_MAX = 256  # the contact test's ring of recent readings (the settling windo
 # piston started from rest that breaks away in stick-slip (foreign rig f1's open-loop sine: the
 # position residual biased for 0.4 s after a 0.5 s mask; BENCHMARKS.md, "Held-out thresholds").
 WARMUP_S = 1.0
+# A control loop in a limit cycle: the valve banging from one limit to the other several times a
+# second. Foreign rig f3 under the controller gains one benchmark track log drew held +-10 V at
+# ~8 Hz for its first 5.5 s, the position swinging 20 mm; the variance statistics reached 50 x
+# their thresholds and the alarm was named a friction increase (BENCHMARKS.md, "Held-out
+# thresholds"). There the valve is saturated, the piston slams through its reversals, and what
+# the residuals carry is the loop's oscillation, not a component's fault; such stretches are
+# masked and reported ("loop oscillation"), as contact with an end stop is. Over a running
+# average of OSC_TAU_S: at least OSC_REVERSALS_HZ limit-to-limit reversals a second with the
+# commanded opening at a limit (|s| >= OSC_OPENING) at least OSC_SATURATED of the time. A
+# closed-loop step that saturates the valve and brakes at the other limit reverses once or twice.
+OSC_OPENING = 0.98
+OSC_TAU_S = 1.0
+OSC_REVERSALS_HZ = 4.0
+OSC_SATURATED = 0.25
 
 
 @njit(cache=True)
@@ -111,28 +125,54 @@ def _contact_causal_into(x, stroke, dt, hold, state, contact, held):
     state[12] = ipos
 
 
-COUNT_KEYS = ("filter start-up", "end-stop contact", "missing samples", "time gap")  # CausalMask.counts
+COUNT_KEYS = ("filter start-up", "end-stop contact", "missing samples", "time gap",  # CausalMask.counts
+              "loop oscillation")
+OSC_STATE = 13 + RING_MAX  # mask_state's limit-cycle part: last limit (-1, 0 none, +1), reversal rate, saturated share
 
 
 @njit(cache=True)
-def causal_mask(t, x, Y, stroke, dt, hold, state, clock, counts):
+def _oscillation_into(u, dt, state, mask, counts):
+    """Mask the samples where the loop is in a limit cycle (see OSC_OPENING), from the commanded
+    openings u (n,) and the running state[OSC_STATE:OSC_STATE + 3], which it leaves updated; those
+    not masked already are counted in counts[4]."""
+    a = min(dt / OSC_TAU_S, 1.0)
+    side, rate, share = state[OSC_STATE], state[OSC_STATE + 1], state[OSC_STATE + 2]
+    for i in range(u.shape[0]):
+        ui = u[i]
+        sat = np.isfinite(ui) and abs(ui) >= OSC_OPENING
+        rate *= 1.0 - a
+        if sat:
+            sd = 1.0 if ui > 0.0 else -1.0
+            if side != 0.0 and sd != side:
+                rate += 1.0 / OSC_TAU_S  # the running rate's step: its mean is the reversals per second
+            side = sd
+        share += a * ((1.0 if sat else 0.0) - share)
+        if rate >= OSC_REVERSALS_HZ and share >= OSC_SATURATED and not mask[i]:
+            counts[4] += 1
+            mask[i] = True
+    state[OSC_STATE], state[OSC_STATE + 1], state[OSC_STATE + 2] = side, rate, share
+
+
+@njit(cache=True)
+def causal_mask(t, x, u, Y, stroke, dt, hold, state, clock, counts):
     """CausalMask.push over a chunk (compiled, so that engine.fastpath calls it from its step).
 
-    x (n,) the position readings, or empty when the log has none; clock (2,): the start of the
-    current filter run and whether it follows a time gap (0/1); counts (4,): samples masked for
-    each of COUNT_KEYS, added to. A sample is masked in the start-up (t - t_start < WARMUP_S),
-    in end-stop contact and its hold (_contact_causal), and where no sensor reads (all NaN);
-    each is counted under the first of these reasons that applies.
+    x (n,) the position readings, or empty when the log has none; u (n,) the commanded openings
+    (NaN where no command is logged); clock (2,): the start of the current filter run and whether
+    it follows a time gap (0/1); counts (5,): samples masked for each of COUNT_KEYS, added to. A
+    sample is masked in the start-up (t - t_start < WARMUP_S), in end-stop contact and its hold
+    (_contact_causal), while the loop is in a limit cycle (_oscillation_into), and where no sensor
+    reads (all NaN); each is counted under the first of these reasons that applies.
     """
     mask = np.empty(t.shape[0], dtype=np.bool_)
     contact = np.empty(x.shape[0], dtype=np.bool_)
     held = np.empty(x.shape[0], dtype=np.bool_)
-    causal_mask_into(t, x, Y, stroke, dt, hold, state, clock, counts, mask, contact, held)
+    causal_mask_into(t, x, u, Y, stroke, dt, hold, state, clock, counts, mask, contact, held)
     return mask
 
 
 @njit(cache=True)
-def causal_mask_into(t, x, Y, stroke, dt, hold, state, clock, counts, mask, contact, held):
+def causal_mask_into(t, x, u, Y, stroke, dt, hold, state, clock, counts, mask, contact, held):
     """`causal_mask` into mask (n,), with contact and held (n,; empty when x is) its work arrays
     (engine.fastpath keeps them between pushes: no allocation)."""
     n = t.shape[0]
@@ -152,6 +192,7 @@ def causal_mask_into(t, x, Y, stroke, dt, hold, state, clock, counts, mask, cont
             if held[i] and not mask[i]:
                 counts[1] += 1
                 mask[i] = True
+    _oscillation_into(u, dt, state, mask, counts)
     for i in range(n):
         gap = True
         for c in range(Y.shape[1]):
@@ -170,7 +211,7 @@ def mask_state(end_stops: dict | None = None) -> np.ndarray:
     get = lambda k: float(e.get(k, np.nan))  # noqa: E731
     head = [np.nan, 0.0, 0.0, 1e18, 0.0, get("low_m"), get("low_tol_m"), get("high_m"), get("high_tol_m"), 0.0, -1.0,
             get("still_m"), 0.0]
-    return np.concatenate([np.array(head), np.full(RING_MAX, np.nan)])
+    return np.concatenate([np.array(head), np.full(RING_MAX, np.nan), np.zeros(3)])  # OSC_STATE: no limit yet
 
 
 class CausalMask:
@@ -202,10 +243,13 @@ class CausalMask:
     def restart(self, t0: float, after_gap: bool) -> None:
         self._clock[0], self._clock[1] = t0, 1.0 if after_gap else 0.0
 
-    def push(self, t: np.ndarray, x: np.ndarray | None, Y: np.ndarray) -> np.ndarray:
+    def push(self, t: np.ndarray, x: np.ndarray | None, u: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """The mask of a chunk: times t, position readings x (None: not logged), commanded openings
+        u (NaN: not logged) and the sensors Y (n, 4)."""
         x = np.empty(0) if x is None else np.ascontiguousarray(x, dtype=np.float64)
-        return causal_mask(np.ascontiguousarray(t, dtype=np.float64), x, np.ascontiguousarray(Y, dtype=np.float64),
-                           self.stroke, self.dt, self.hold, self._state, self._clock, self._counts)
+        return causal_mask(np.ascontiguousarray(t, dtype=np.float64), x, np.ascontiguousarray(u, dtype=np.float64),
+                           np.ascontiguousarray(Y, dtype=np.float64), self.stroke, self.dt, self.hold, self._state,
+                           self._clock, self._counts)
 
     def reasons(self, n: int) -> dict[str, float]:
         return {k: v / n for k, v in self.counts.items() if v > 0 and n > 0}
