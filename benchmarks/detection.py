@@ -293,8 +293,8 @@ def command_line(args) -> str:
         suite += f" --max-tail-shape {args.max_tail_shape:g}"
     if getattr(args, "model_error", None) is not None:
         suite += " --model-error " + ",".join(f"{v:g}" for v in args.model_error)
-    if getattr(args, "opening", False):
-        suite += " --opening"
+    if getattr(args, "opening", None) is not None:
+        suite += " --opening" if args.opening else " --no-opening"
     return (f"python benchmarks/detection.py{suite}{' --quick' if args.quick else ''} --workers {args.workers} "
             f"--healthy-hours {args.healthy_hours:g}{iso}")
 
@@ -411,9 +411,9 @@ def main() -> None:
     ap.add_argument("--model-error", type=lambda v: tuple(float(x) for x in v.split(",")), metavar="FLOW,FORCE",
                     help="foreign suite: hold the detection filter's relative flow and force errors at these "
                     "(non-zero) values instead of choosing them by likelihood on the commissioning logs")
-    ap.add_argument("--opening", action="store_true",
-                    help="calibrate the pressure residuals' test against the commanded opening too "
-                    "(engine.opening; off by default: engine.calibrate.OPENING_DEFAULT says why)")
+    ap.add_argument("--opening", action=argparse.BooleanOptionalAction, default=None,
+                    help="calibrate the pressure residuals' test against the commanded opening, or not "
+                    "(engine.opening; default: engine.calibrate.OPENING_DEFAULT, on)")
     ap.add_argument("--from-json", type=Path, help="re-render DIR/detection.md from a saved detection.json")
     args = ap.parse_args()
     from pneudiag.engine import evaluate
@@ -422,10 +422,10 @@ def main() -> None:
         evaluate.CLIP = args.cusum_clip
     if args.max_tail_shape is not None:
         evaluate.MAX_TAIL_SHAPE = args.max_tail_shape
-    if args.opening:
+    if args.opening is not None:
         from pneudiag.engine import calibrate
 
-        calibrate.OPENING_DEFAULT = True
+        calibrate.OPENING_DEFAULT = args.opening
     if args.model_error is not None:
         import detection_foreign
 

@@ -1,7 +1,7 @@
 """False alarms on long healthy logs of the independent plants, commissioned as a user does (issue #7).
 
     python benchmarks/long_healthy.py [--rigs 1,2,3,4,5] [--minutes 10] [--profiles track,square]
-                                      [--work DIR] [--fit-args=--opening-test]
+                                      [--work DIR] [--fit-args=--opening-test] [--seed-shift N]
 
 The detection suite (benchmarks/detection.py) judges false alarms on 300 s logs. A long log
 meets more of a rig's operating points (dwells at every position, strokes at full opening) than
@@ -11,8 +11,9 @@ crossed once in 10 min. For each rig:
 1. writes, with benchmarks/foreign, the 3 min of healthy logs benchmarks/analyze_foreign.py uses
    (six 30 s logs: moves, sine tracking, open-loop square and sine) and fits the rig with
    `pneudiag fit` on them (``--fit-args`` passed on);
-2. writes one healthy log of --minutes per profile (seeds 99, 98, ...: none of them trained on),
-   and analyses each with `pneudiag analyze --format json`, as a user would;
+2. writes one healthy log of --minutes per profile (seeds 99, 98, ...: none of them trained on;
+   ``--seed-shift N`` takes seeds N lower, a fresh set), and analyses each with `pneudiag analyze
+   --format json`, as a user would;
 3. prints per log its verdict, the first alarm (kind, time, the statistics that crossed) and the
    hours of healthy operation judged, and the false alarms in all.
 
@@ -73,6 +74,8 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--profiles", default="track,square", help=f"of {', '.join(SEEDS)}")
     ap.add_argument("--work", type=Path)
+    ap.add_argument("--seed-shift", type=int, default=0, help="draw the long logs from seeds this much lower "
+                    "(a second, fresh set of logs to check a choice made on the first)")
     ap.add_argument("--fit-args", default="", help="extra arguments for `pneudiag fit`, as one string "
                     "(--fit-args=--opening-test)")
     args = ap.parse_args()
@@ -90,9 +93,10 @@ def main() -> None:
         w.mkdir(parents=True, exist_ok=True)
         rig_file = _fit(rig, w, args.fit_args.split())
         for profile in profiles:
-            log = w / f"long_{profile}.csv"
+            seed = SEEDS[profile] - args.seed_shift
+            log = w / (f"long_{profile}.csv" if not args.seed_shift else f"long_{profile}_{seed}.csv")
             if not log.exists():
-                _foreign(rig, profile, 60.0 * args.minutes, SEEDS[profile], log)
+                _foreign(rig, profile, 60.0 * args.minutes, seed, log)
             res = _analyze(log, rig_file)
             hours += res["duration_s"] / 3600.0
             faults = res.get("faults") or []

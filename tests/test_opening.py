@@ -71,8 +71,8 @@ def calibrated():
     for i, seed in enumerate((31, 32)):
         log, _ = simulate(PLANT, SimConfig(profile=("track", "square")[i], duration_s=20.0, seed=seed, frequency_hz=0.4))
         logs.append((f"h{seed}", log.actuator(), None))
-    with_opening, _ = calibrate(logs, RIG, opening=True)
-    without, _ = calibrate(logs, RIG)  # off by default (engine.calibrate.OPENING_DEFAULT)
+    with_opening, _ = calibrate(logs, RIG)  # on by default (engine.calibrate.OPENING_DEFAULT)
+    without, _ = calibrate(logs, RIG, opening=False)
     return logs, with_opening, without
 
 

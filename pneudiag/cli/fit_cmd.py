@@ -289,9 +289,9 @@ def fit_command(
                                             "(one actuator, all its tests together)."),
     opening_test: Optional[bool] = typer.Option(
         None, "--opening-test/--no-opening-test",
-        help="Also test the chamber-pressure residuals against the commanded valve opening: finds more valve and "
-        "supply faults, sooner, but where the fitted model is least right it can raise false alarms. Default: off "
-        "(BENCHMARKS.md, 'The pressures against the opening as a likelihood ratio')."),
+        help="Test the chamber-pressure residuals against the commanded valve opening: finds most of the valve and "
+        "supply faults the plain residual tests miss. Default: on; --no-opening-test leaves it out of the "
+        "calibration (BENCHMARKS.md, 'The test against the opening on by default')."),
     fmt: str = typer.Option("text", "--format", help="text or json."),
     sensitivity: bool = typer.Option(False, "--sensitivity",
                                      help="Then measure the smallest sensor faults (bias, drift, gain, noise of each "

@@ -41,13 +41,14 @@ MAPPED_FLOOR = 2.0
 # runs). So their tail is taken as exponential (calibrate's shape_for) and their threshold is at
 # least 3 x the largest healthy excursion (BENCHMARKS.md, "The residuals against the opening").
 OPENING_FLOOR = 3.0
-# Off unless asked for (calibrate's ``opening``, `fit --opening-test`, benchmarks/detection.py
-# --opening): it finds more valve and supply faults (quick foreign suite 96 -> 109 of 120), but on
-# the 10 min open-loop log of foreign rig f1, whose model is least right in its strokes, it raised a
-# false alarm at 95 s that the default does not, and still at 98 s with held-out thresholds
-# (benchmarks/long_healthy.py; BENCHMARKS.md "The pressures against the opening as a likelihood
-# ratio", "Held-out thresholds"), and no false alarm is the target.
-OPENING_DEFAULT = False
+# On unless asked not to (calibrate's ``opening``, `fit --no-opening-test`, benchmarks/detection.py
+# --no-opening). It finds most of the valve and supply faults the plain tests miss (quick foreign
+# suite 93 -> 109 of 120 nominal faults). It was off while it raised a false alarm on the 10 min
+# open-loop log of foreign rig f1, at 95 s and, with held-out thresholds, at 98 s; with its tuned
+# shift engine.opening.THETA at 1.6 it raised none on that set, on a second set of fresh 10 min logs
+# and on the quick suite (benchmarks/long_healthy.py [--seed-shift 10]; BENCHMARKS.md "The test
+# against the opening on by default").
+OPENING_DEFAULT = True
 # Thresholds are set on held-out residuals: with CROSS_MIN_LOGS healthy logs or more, each log is seen
 # through maps fitted on the others (at most CROSS_FOLDS fits, logs grouped round-robin), as a fresh
 # log of another profile will be seen. A map fitted on a log explains that log's model error better
@@ -324,7 +325,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     (``choose_model_error``) unless ``tuning`` is given with them set.
 
     ``opening``: test the pressure residuals against the commanded opening too (engine.opening);
-    None: OPENING_DEFAULT (off: the note there says why).
+    None: OPENING_DEFAULT (on: the note there says why).
 
     ``error_map``: learn each residual's systematic model error, scale and colour on these logs
     and take them out before the CUSUMs (engine.modelerror); ``ar_order`` is the whitening

@@ -28,8 +28,8 @@ threshold infinite. Causal: each sample alone, given when its filter run started
 The first form, 2.5 clip(x s / 0.3, +-1.5) with the same k, weighed a sample by s: at full
 opening it was a sign test whose penalty did not grow with s, and one fast stroke of a healthy
 10 min log carried it over its threshold (BENCHMARKS.md "The residuals against the opening").
-Off unless the calibration asks for it (engine.calibrate.OPENING_DEFAULT says why; `fit
---opening-test` turns it on).
+On by default since THETA is 1.6 (engine.calibrate.OPENING_DEFAULT; `fit --no-opening-test`
+leaves it out).
 
 Measured for the first form before it was built (dev runs on the independent rigs f1 and f4, one
 open- and one closed-loop log per fault; BENCHMARKS.md "The residuals against the opening"): against the largest
@@ -48,7 +48,13 @@ from numba import njit
 SOURCES = ("kalman.pressure_p", "kalman.pressure_n")
 NAMES = ("opening.pressure_p", "opening.pressure_n")
 S_REF = 0.3  # a typical opening (a fraction of the half range): psi's peak
-THETA = 1.2  # the shift tuned for, in sigma per unit opening (0.36 sigma at S_REF); faults from THETA / 2 accumulate
+# The shift tuned for, in sigma per unit opening (0.48 sigma at S_REF); shifts from THETA / 2 accumulate.
+# 1.2 accumulated the model's own error of foreign rig f1's open-loop strokes at s = -0.27 (x of
+# +0.25 to +0.3 over each downward stroke, a valve-gain error no map feature took out) over a 10 min
+# healthy log to 1.06 x its threshold; 1.6 held it to 0.63 x, and two sets of 10 min logs and the
+# quick suite to none, with the same 108 of 120 detections; 2.0 lost 6 of them (BENCHMARKS.md, "The
+# test against the opening on by default").
+THETA = 1.6
 C_LR = 2 * 0.5 / (S_REF * THETA)  # so that evaluate.K_MEAN = 0.5 is the ratio's penalty at |s| >= S_REF
 X_CLIP = 1.5  # one wild residual counts at most this much (Huber-style, as evaluate.CLIP)
 # Not tested in the first SETTLE_S of a filter run (the log's start, or after a time gap): the
