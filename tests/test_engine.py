@@ -222,6 +222,18 @@ def test_calibration_on_healthy_logs_gives_unit_scales_and_thresholds():
     assert any(note.startswith("threshold firmness:") for note in notes)
 
 
+def test_calibration_reports_its_progress_through_the_held_out_fits():
+    rig = Rig()
+    logs = [(f"h{seed}", simulate(rig, SimConfig(profile="track", duration_s=12.0, seed=seed))[0].actuator(), None)
+            for seed in (51, 52, 53)]
+    said = []
+    _, notes = calibrate(logs, rig, progress=said.append)
+    assert any("held-out residuals" in n and "3 fits" in n for n in notes)
+    assert said[:3] == ["residuals of h51 (1 of 3)", "residuals of h52 (2 of 3)", "residuals of h53 (3 of 3)"]
+    assert said[3:] == ["model-error maps", "held-out maps 1 of 3", "held-out maps 2 of 3", "held-out maps 3 of 3",
+                        "thresholds"]
+
+
 def test_uncalibrated_rig_says_so():
     rig = Rig(name="other").with_(load=Rig().load.__class__(moving_mass_kg=2.0))
     d = Diagnoser(rig, load_rules(), keep_traces=False)

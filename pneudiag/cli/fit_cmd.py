@@ -68,10 +68,11 @@ def add_calibration(rig, logs, notes: list[str], false_alarm_hours: float = 100.
     from ..engine.calibrate import commission
     from ..engine.calibration import Calibration
 
-    with err_console.status("calibrating detection thresholds on the healthy logs"):
+    with err_console.status("calibrating detection thresholds on the healthy logs") as status:
         # The fitted rig has the identified null; the logs' metadata null is not used here.
         rig, cal_notes = commission([(name, act, None) for name, act, _ in logs], rig, source="pneudiag fit",
-                                    false_alarm_hours=false_alarm_hours, opening=opening)
+                                    false_alarm_hours=false_alarm_hours, opening=opening,
+                                    progress=lambda msg: status.update(f"calibrating detection thresholds: {msg}"))
     cal = Calibration.from_dict(rig.calibration)
     notes.append(f"detection thresholds calibrated on {cal.healthy_hours * 60:.0f} min of healthy operation for one "
                  f"false alarm per {false_alarm_hours:g} h")

@@ -354,9 +354,9 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     diag = Diagnoser(rig, load_rules(), base, keep_traces=False)
     per_log = []  # (filter, residual names, raw residuals, prior states, commanded opening, mask, times)
     seconds = 0.0
-    for (name, _, _), prep in zip(logs, preps):
-        if progress:
-            progress(name)
+    say = progress or (lambda _msg: None)
+    for i, ((name, _, _), prep) in enumerate(zip(logs, preps)):
+        say(f"residuals of {name} ({i + 1} of {len(logs)})")
         stage = diag.residual_stage(prep.dt, prep.block.present)
         stage.start(prep.block)
         r, zs, _, _ = stage.push(prep.block)  # normalised by the uncalibrated defaults: mean 0, std 1
@@ -368,6 +368,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     names = sorted({n for _, rnames, *_ in per_log for n in rnames})
     maps: dict[str, ErrorMap] = {}
     if error_map:  # the Kalman residuals' model error; the kinematic residual has no model to be wrong
+        say("model-error maps")
         feats = [Whitener(diag.model, [None] * len(gen.residual_names), gen.F).features(zs, u)
                  for gen, _, r, zs, u, mask, _ in per_log]
         for rname in names:
@@ -395,11 +396,15 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     # the healthy residuals the thresholds are set on (CROSS_MIN_LOGS): held out, else in-sample
     held_out = bool(maps) and len(per_log) >= CROSS_MIN_LOGS
     if held_out:
-        x_cal = [v for fold in _folds(len(per_log)) for v in _held_out_view(diag.model, per_log, feats, norms, maps,
-                                                                           ar_order, fold)]
+        x_cal = []
+        folds = _folds(len(per_log))
+        for i, fold in enumerate(folds):  # the costly part: one set of maps fitted per fold
+            say(f"held-out maps {i + 1} of {len(folds)}")
+            x_cal += _held_out_view(diag.model, per_log, feats, norms, maps, ar_order, fold)
     else:
         x_cal = [(rnames, _detection_view(diag.model, gen, rnames, r, zs, u, mask, t, norms), mask)
                  for gen, rnames, r, zs, u, mask, t in per_log]
+    say("thresholds")
     hours = seconds / 3600.0
     peaks: dict[tuple[str, str], list[np.ndarray]] = {}
     for rnames, x, mask in x_cal:
@@ -455,7 +460,10 @@ def commission(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, 
     (choose_coulomb_smoothing), then calibrate detection on the same healthy logs. Returns the
     rig with its calibration, and the notes."""
     logs = list(logs)
+    say = calibrate_kw.get("progress") or (lambda _msg: None)
+    say("the friction knee")
     rig, v_eps = choose_coulomb_smoothing(rig, logs, calibrate_kw.get("tuning"))
+    say("the accelerometer's lag")
     rig, lag = choose_acceleration_lag(rig, logs)
     cal, notes = calibrate(logs, rig, **calibrate_kw)
     t = cal.tuning
