@@ -135,12 +135,12 @@ def foreign_f2():
     from pneudiag.engine.calibrate import commission
 
     rig = benchmark_rigs((2,))["f2"]
-    without, info = fit_foreign(rig, 3.0)  # the default calibration: no test against the opening
-    assert info["fit"] == "ok" and not without.calibration.get("opening")
+    fitted, info = fit_foreign(rig, 3.0)  # the default calibration: with the test against the opening
+    assert info["fit"] == "ok" and fitted.calibration.get("opening")
     logs = [(f"train{i}", simulate_log(rig, LogSpec(HEALTHY_ORDER[i % 4], TRAIN_LOG_S, seed=50_000 + i))[0].actuator(),
              rig.nameplate.null_V) for i in range(info["train_logs"])]
-    fitted, _ = commission(logs, replace(without, calibration={}), opening=True)
-    assert fitted.calibration.get("opening")
+    without, _ = commission(logs, replace(fitted, calibration={}), opening=False)  # `fit --no-opening-test`
+    assert not without.calibration.get("opening")
     return rig, fitted, without
 
 
