@@ -127,16 +127,22 @@ def _contact_causal_into(x, stroke, dt, hold, state, contact, held):
 
 COUNT_KEYS = ("filter start-up", "end-stop contact", "missing samples", "time gap",  # CausalMask.counts
               "loop oscillation")
-OSC_STATE = 13 + RING_MAX  # mask_state's limit-cycle part: last limit (-1, 0 none, +1), reversal rate, saturated share
+# mask_state's limit-cycle part: the last limit (-1, 0 none, +1), the running reversal rate and
+# saturated share, and the running weight of what has been seen (1 - (1 - a)^k after k samples)
+OSC_STATE = 13 + RING_MAX
 
 
 @njit(cache=True)
 def _oscillation_into(u, dt, state, mask, counts):
     """Mask the samples where the loop is in a limit cycle (see OSC_OPENING), from the commanded
-    openings u (n,) and the running state[OSC_STATE:OSC_STATE + 3], which it leaves updated; those
-    not masked already are counted in counts[4]."""
+    openings u (n,) and the running state[OSC_STATE:OSC_STATE + 4], which it leaves updated; those
+    not masked already are counted in counts[4]. The saturated share is divided by its running
+    weight, so that in a stream's first second it is the share of what has been seen, not biased
+    low (foreign rig f3 seed 91232 banged the valve from its first sample, 28 % of the first
+    second at a limit, and alarmed at 1.04 s while the unweighted share was still below its
+    bound); the reversal rate is not: it counts reversals, and one early reversal is no rate."""
     a = min(dt / OSC_TAU_S, 1.0)
-    side, rate, share = state[OSC_STATE], state[OSC_STATE + 1], state[OSC_STATE + 2]
+    side, rate, share, wsum = state[OSC_STATE], state[OSC_STATE + 1], state[OSC_STATE + 2], state[OSC_STATE + 3]
     for i in range(u.shape[0]):
         ui = u[i]
         sat = np.isfinite(ui) and abs(ui) >= OSC_OPENING
@@ -144,13 +150,14 @@ def _oscillation_into(u, dt, state, mask, counts):
         if sat:
             sd = 1.0 if ui > 0.0 else -1.0
             if side != 0.0 and sd != side:
-                rate += 1.0 / OSC_TAU_S  # the running rate's step: its mean is the reversals per second
+                rate += a / dt  # the running rate's step (1 / OSC_TAU_S): its mean is the reversals per second
             side = sd
         share += a * ((1.0 if sat else 0.0) - share)
-        if rate >= OSC_REVERSALS_HZ and share >= OSC_SATURATED and not mask[i]:
+        wsum += a * (1.0 - wsum)
+        if rate >= OSC_REVERSALS_HZ and share >= OSC_SATURATED * wsum and not mask[i]:
             counts[4] += 1
             mask[i] = True
-    state[OSC_STATE], state[OSC_STATE + 1], state[OSC_STATE + 2] = side, rate, share
+    state[OSC_STATE], state[OSC_STATE + 1], state[OSC_STATE + 2], state[OSC_STATE + 3] = side, rate, share, wsum
 
 
 @njit(cache=True)
@@ -211,7 +218,7 @@ def mask_state(end_stops: dict | None = None) -> np.ndarray:
     get = lambda k: float(e.get(k, np.nan))  # noqa: E731
     head = [np.nan, 0.0, 0.0, 1e18, 0.0, get("low_m"), get("low_tol_m"), get("high_m"), get("high_tol_m"), 0.0, -1.0,
             get("still_m"), 0.0]
-    return np.concatenate([np.array(head), np.full(RING_MAX, np.nan), np.zeros(3)])  # OSC_STATE: no limit yet
+    return np.concatenate([np.array(head), np.full(RING_MAX, np.nan), np.zeros(4)])  # OSC_STATE: nothing seen yet
 
 
 class CausalMask:
