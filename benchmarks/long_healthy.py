@@ -1,7 +1,7 @@
 """False alarms on long healthy logs of the independent plants, commissioned as a user does (issue #7).
 
     python benchmarks/long_healthy.py [--rigs 1,2,3,4,5] [--minutes 10] [--profiles track,square]
-                                      [--work DIR] [--fit-args=--opening-test] [--seed-shift N]
+                                      [--work DIR] [--fit-args=--opening-test] [--seed-shift N] [--peaks]
 
 The detection suite (benchmarks/detection.py) judges false alarms on 300 s logs. A long log
 meets more of a rig's operating points (dwells at every position, strokes at full opening) than
@@ -15,7 +15,9 @@ crossed once in 10 min. For each rig:
    ``--seed-shift N`` takes seeds N lower, a fresh set), and analyses each with `pneudiag analyze
    --format json`, as a user would;
 3. prints per log its verdict, the first alarm (kind, time, the statistics that crossed) and the
-   hours of healthy operation judged, and the false alarms in all.
+   hours of healthy operation judged, and the false alarms in all; with ``--peaks`` also each
+   log's closest approach to a threshold (the largest statistic / threshold, analysed again in
+   this process with traces), of all statistics and of those against the opening.
 
 The work directory keeps the logs and the fitted rigs: a second run with the same --work reuses
 them (delete the rig file to refit).
@@ -34,6 +36,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # --peaks analyses in this process: this checkout's pneudiag
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from analyze_foreign import TRAIN, _env, _foreign, _start_rig  # noqa: E402
@@ -59,6 +62,25 @@ def _fit(rig: int, work: Path, fit_args: list[str]) -> Path:
     return rig_file
 
 
+def _peaks(log: Path, rig_file: Path) -> str:
+    """'ratio statistic' of the largest statistic / threshold over the log, of all and of the
+    tests against the opening (engine.opening), from the engine's traces."""
+    import numpy as np
+
+    from pneudiag.analysis import Analyzer
+    from pneudiag.engine.rules import load_rules
+    from pneudiag.io import ReadOptions, read_log
+    from pneudiag.rigfile import load_rig
+
+    (res,) = Analyzer(load_rig(rig_file), load_rules(), keep_traces=True).analyze_log(read_log(log, ReadOptions()), "p")
+    tr = res.traces
+    ratios = sorted(((float(np.nanmax(v)) / tr.thresholds[k], k) for k, v in tr.statistics.items()
+                     if np.isfinite(tr.thresholds[k])), reverse=True)
+    top = ratios[0]
+    op = next((r for r in ratios if r[1].startswith("opening.")), None)
+    return f"{top[0]:.2f} {top[1]} | " + (f"{op[0]:.2f} {op[1]}" if op else "")
+
+
 def _analyze(log: Path, rig_file: Path) -> dict:
     run = subprocess.run([sys.executable, "-m", "pneudiag", "analyze", str(log), "--rig", str(rig_file),
                           "--format", "json"], env=_env(), capture_output=True, text=True)
@@ -76,6 +98,7 @@ def main() -> None:
     ap.add_argument("--work", type=Path)
     ap.add_argument("--seed-shift", type=int, default=0, help="draw the long logs from seeds this much lower "
                     "(a second, fresh set of logs to check a choice made on the first)")
+    ap.add_argument("--peaks", action="store_true", help="also print each log's closest approach to a threshold")
     ap.add_argument("--fit-args", default="", help="extra arguments for `pneudiag fit`, as one string "
                     "(--fit-args=--opening-test)")
     args = ap.parse_args()
@@ -86,8 +109,9 @@ def main() -> None:
     work = args.work or Path(tempfile.mkdtemp(prefix="pneudiag-long-healthy-"))
     t0 = time.perf_counter()
     hours, alarms = 0.0, 0
-    print("| rig | profile | verdict | first alarm | at | statistics |")
-    print("|---|---|---|---|---|---|")
+    extra = " closest approach | of the tests against the opening |" if args.peaks else ""
+    print("| rig | profile | verdict | first alarm | at | statistics |" + extra)
+    print("|---|---|---|---|---|---|" + ("---|---|" if args.peaks else ""))
     for rig in (int(r) for r in args.rigs.split(",")):
         w = work / f"r{rig}"
         w.mkdir(parents=True, exist_ok=True)
@@ -100,13 +124,14 @@ def main() -> None:
             res = _analyze(log, rig_file)
             hours += res["duration_s"] / 3600.0
             faults = res.get("faults") or []
+            peaks = f" {_peaks(log, rig_file)} |" if args.peaks else ""
             if faults:
                 alarms += 1
                 f = faults[0]
                 print(f"| f{rig} | {profile} | {res['status']} | {f['class']}/{f['component']}/{f['kind']} | "
-                      f"{f['detected_s']:.3f} s | {', '.join(f.get('residuals', []))} |", flush=True)
+                      f"{f['detected_s']:.3f} s | {', '.join(f.get('residuals', []))} |{peaks}", flush=True)
             else:
-                print(f"| f{rig} | {profile} | {res['status']} | | | |", flush=True)
+                print(f"| f{rig} | {profile} | {res['status']} | | | |{peaks}", flush=True)
     print(f"\n{alarms} false alarm(s) in {hours:.2f} h of healthy logs ({time.perf_counter() - t0:.0f} s; "
           f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; work dir {work})")
 
