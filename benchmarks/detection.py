@@ -295,6 +295,8 @@ def command_line(args) -> str:
         suite += " --model-error " + ",".join(f"{v:g}" for v in args.model_error)
     if getattr(args, "opening", None) is not None:
         suite += " --opening" if args.opening else " --no-opening"
+    if getattr(args, "balance", None) is not None:
+        suite += " --balance" if args.balance else " --no-balance"
     return (f"python benchmarks/detection.py{suite}{' --quick' if args.quick else ''} --workers {args.workers} "
             f"--healthy-hours {args.healthy_hours:g}{iso}")
 
@@ -414,6 +416,9 @@ def main() -> None:
     ap.add_argument("--opening", action=argparse.BooleanOptionalAction, default=None,
                     help="calibrate the pressure residuals' test against the commanded opening, or not "
                     "(engine.opening; default: engine.calibrate.OPENING_DEFAULT, on)")
+    ap.add_argument("--balance", action=argparse.BooleanOptionalAction, default=None,
+                    help="calibrate the test of the chambers' balance, or not (engine.balance; default: "
+                    "engine.calibrate.BALANCE_DEFAULT, off)")
     ap.add_argument("--from-json", type=Path, help="re-render DIR/detection.md from a saved detection.json")
     args = ap.parse_args()
     from pneudiag.engine import evaluate
@@ -426,6 +431,10 @@ def main() -> None:
         from pneudiag.engine import calibrate
 
         calibrate.OPENING_DEFAULT = args.opening
+    if args.balance is not None:
+        from pneudiag.engine import calibrate
+
+        calibrate.BALANCE_DEFAULT = args.balance
     if args.model_error is not None:
         import detection_foreign
 

@@ -17,7 +17,8 @@ crossed once in 10 min. For each rig:
 3. prints per log its verdict, the first alarm (kind, time, the statistics that crossed) and the
    hours of healthy operation judged, and the false alarms in all; with ``--peaks`` also each
    log's closest approach to a threshold (the largest statistic / threshold, analysed again in
-   this process with traces), of all statistics and of those against the opening.
+   this process with traces), of all statistics, of those against the opening and of the
+   chambers' balance.
 
 The work directory keeps the logs and the fitted rigs: a second run with the same --work reuses
 them (delete the rig file to refit).
@@ -64,7 +65,8 @@ def _fit(rig: int, work: Path, fit_args: list[str]) -> Path:
 
 def _peaks(log: Path, rig_file: Path) -> str:
     """'ratio statistic' of the largest statistic / threshold over the log, of all and of the
-    tests against the opening (engine.opening), from the engine's traces."""
+    tests against the opening (engine.opening) and of the chambers' balance (engine.balance), from
+    the engine's traces."""
     import numpy as np
 
     from pneudiag.analysis import Analyzer
@@ -78,7 +80,9 @@ def _peaks(log: Path, rig_file: Path) -> str:
                      if np.isfinite(tr.thresholds[k])), reverse=True)
     top = ratios[0]
     op = next((r for r in ratios if r[1].startswith("opening.")), None)
-    return f"{top[0]:.2f} {top[1]} | " + (f"{op[0]:.2f} {op[1]}" if op else "")
+    bal = next((r for r in ratios if r[1].startswith("balance.")), None)
+    return (f"{top[0]:.2f} {top[1]} | " + (f"{op[0]:.2f} {op[1]}" if op else "") + " | "
+            + (f"{bal[0]:.2f} {bal[1]}" if bal else ""))
 
 
 def _analyze(log: Path, rig_file: Path) -> dict:
@@ -109,9 +113,9 @@ def main() -> None:
     work = args.work or Path(tempfile.mkdtemp(prefix="pneudiag-long-healthy-"))
     t0 = time.perf_counter()
     hours, alarms = 0.0, 0
-    extra = " closest approach | of the tests against the opening |" if args.peaks else ""
+    extra = " closest approach | of the tests against the opening | of the chambers' balance |" if args.peaks else ""
     print("| rig | profile | verdict | first alarm | at | statistics |" + extra)
-    print("|---|---|---|---|---|---|" + ("---|---|" if args.peaks else ""))
+    print("|---|---|---|---|---|---|" + ("---|---|---|" if args.peaks else ""))
     for rig in (int(r) for r in args.rigs.split(",")):
         w = work / f"r{rig}"
         w.mkdir(parents=True, exist_ok=True)

@@ -5,10 +5,8 @@ residuals alone miss."""
 from __future__ import annotations
 
 import math
-import sys
 import tomllib
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,6 +19,8 @@ from pneudiag.engine.rules import load_rules
 from pneudiag.model.params import Rig
 from pneudiag.rigfile import dump_rig, rig_from_dict
 from pneudiag.sim.simulate import SimConfig, simulate
+
+from commissioning import commissioned
 
 RIG = Rig()
 PLANT = replace(RIG, valve=replace(RIG.valve, critical_pressure_ratio=0.3, spool_time_constant_s=0.008))
@@ -123,25 +123,13 @@ def test_an_older_calibration_without_them_runs_as_before(calibrated):
         np.testing.assert_array_equal(new.traces.residuals[name], r, err_msg=name)
 
 
-# An independent plant (benchmarks/foreign, rig f2: 20 mm bore), commissioned as the detection
-# suite does it: nameplate, `identify` and calibration on 3 min of healthy logs of mixed profiles.
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-
-
 @pytest.fixture(scope="module")
-def foreign_f2():
-    from detection_foreign import HEALTHY_ORDER, TRAIN_LOG_S, fit_foreign
-    from foreign import benchmark_rigs, simulate_log, LogSpec
-    from pneudiag.engine.calibrate import commission
-
-    rig = benchmark_rigs((2,))["f2"]
-    fitted, info = fit_foreign(rig, 3.0)  # the default calibration: with the test against the opening
-    assert info["fit"] == "ok" and fitted.calibration.get("opening")
-    logs = [(f"train{i}", simulate_log(rig, LogSpec(HEALTHY_ORDER[i % 4], TRAIN_LOG_S, seed=50_000 + i))[0].actuator(),
-             rig.nameplate.null_V) for i in range(info["train_logs"])]
-    without, _ = commission(logs, replace(fitted, calibration={}), opening=False)  # `fit --no-opening-test`
-    assert not without.calibration.get("opening")
-    return rig, fitted, without
+def opening_f2(foreign_f2):
+    """conftest's f2 and `fit --no-opening-test`: the residuals' own tests alone."""
+    plant, fitted, logs = foreign_f2
+    without = commissioned(fitted, logs, opening=False)
+    assert not without.calibration.get("opening") and not without.calibration.get("balance")
+    return plant, fitted, without
 
 
 def _analyse(rig_model, log):
@@ -150,13 +138,13 @@ def _analyse(rig_model, log):
     return list(Analyzer(rig_model, load_rules(), keep_traces=False).analyze_log(log, "t"))[0]
 
 
-def test_a_valve_gain_loss_the_residuals_miss_is_found_against_the_opening(foreign_f2):
+def test_a_valve_gain_loss_the_residuals_miss_is_found_against_the_opening(opening_f2):
     """The suite's f2 closed-loop sine-tracking log with a 30 % valve gain loss at 8 s: the residuals'
     CUSUMs stay quiet (so they did before engine.opening: BENCHMARKS.md); against the commanded
     opening the loss is found within 0.5 s of its onset and named."""
     from foreign import Fault, LogSpec, simulate_log
 
-    rig, fitted, without = foreign_f2
+    rig, fitted, without = opening_f2
     log, _ = simulate_log(rig, LogSpec("track-sine", 20.0, 96_364, (Fault("valve", "valve", "gain_loss", 8.0, 0.3),)))
     res = _analyse(fitted, log)
     assert res.status == "faulty"
@@ -166,10 +154,10 @@ def test_a_valve_gain_loss_the_residuals_miss_is_found_against_the_opening(forei
     assert _analyse(without, log).status == "healthy"
 
 
-def test_a_healthy_log_of_another_profile_stays_healthy(foreign_f2):
+def test_a_healthy_log_of_another_profile_stays_healthy(opening_f2):
     from foreign import LogSpec, simulate_log
 
-    rig, fitted, _ = foreign_f2
+    rig, fitted, _ = opening_f2
     log, _ = simulate_log(rig, LogSpec("sine", 60.0, 70_003))
     res = _analyse(fitted, log)
     assert res.status == "healthy" and not res.faults

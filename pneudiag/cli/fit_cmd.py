@@ -58,12 +58,14 @@ def declared_null_notes(pairs, result) -> list[str]:
             for null, names in declared.items()]
 
 
-def add_calibration(rig, logs, notes: list[str], false_alarm_hours: float = 100.0, opening: bool | None = None):
+def add_calibration(rig, logs, notes: list[str], false_alarm_hours: float = 100.0, opening: bool | None = None,
+                    balance: bool | None = None):
     """Detection thresholds learnt on the same healthy logs, written into ``rig.calibration``.
 
     ``logs`` are (name, ActuatorLog, valve null from the log's metadata or None) triples.
     ``opening``: test the pressure residuals against the commanded opening (engine.opening);
-    None: engine.calibrate.OPENING_DEFAULT.
+    None: engine.calibrate.OPENING_DEFAULT. ``balance``: test the two pressure residuals' sum, for
+    the leaks (engine.balance); None: engine.calibrate.BALANCE_DEFAULT.
     """
     from ..engine.calibrate import commission
     from ..engine.calibration import Calibration
@@ -71,7 +73,7 @@ def add_calibration(rig, logs, notes: list[str], false_alarm_hours: float = 100.
     with err_console.status("calibrating detection thresholds on the healthy logs") as status:
         # The fitted rig has the identified null; the logs' metadata null is not used here.
         rig, cal_notes = commission([(name, act, None) for name, act, _ in logs], rig, source="pneudiag fit",
-                                    false_alarm_hours=false_alarm_hours, opening=opening,
+                                    false_alarm_hours=false_alarm_hours, opening=opening, balance=balance,
                                     progress=lambda msg: status.update(f"calibrating detection thresholds: {msg}"))
     cal = Calibration.from_dict(rig.calibration)
     notes.append(f"detection thresholds calibrated on {cal.healthy_hours * 60:.0f} min of healthy operation for one "
@@ -293,6 +295,12 @@ def fit_command(
         help="Test the chamber-pressure residuals against the commanded valve opening: finds most of the valve and "
         "supply faults the plain residual tests miss. Default: on; --no-opening-test leaves it out of the "
         "calibration (BENCHMARKS.md, 'The test against the opening on by default')."),
+    balance_test: Optional[bool] = typer.Option(
+        None, "--balance-test/--no-balance-test",
+        help="Test the sum of the two chamber-pressure residuals, the air the cylinder loses or gains: finds "
+        "leaks the plain residual tests miss, since the valve's and the air's model error moves the two chambers "
+        "the opposite way. Default: off, since a supply that droops under flow (which the model leaves out) can hold "
+        "the sum at a leak's size on strokes wider than the healthy logs' (BENCHMARKS.md, 'The chambers' balance')."),
     fmt: str = typer.Option("text", "--format", help="text or json."),
     sensitivity: bool = typer.Option(False, "--sensitivity",
                                      help="Then measure the smallest sensor faults (bias, drift, gain, noise of each "
@@ -361,7 +369,8 @@ def fit_command(
                                                f"{', '.join(Path(n).name for n in result.logs_used)}").strip(" —"))
     if not no_calibrate:
         used = [p for p in pairs if p[0] in result.logs_used]
-        fitted_rig = add_calibration(fitted_rig, used, result.notes, false_alarm_hours, opening_test)
+        fitted_rig = add_calibration(fitted_rig, used, result.notes, false_alarm_hours, opening_test,
+                                     balance_test)
     result.rig = fitted_rig
     save_rig(fitted_rig, output)
     sens = None

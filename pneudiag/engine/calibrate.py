@@ -23,6 +23,10 @@ from . import evaluate
 from .calibration import Calibration
 from .evaluate import (DEFAULT_FALSE_ALARM_HOURS, K_MEAN, K_VAR, KINDS, ChannelNorm, calibrate_threshold,
                        cusum_run, excursion_peaks)
+from .balance import NAME as BALANCE
+from .balance import SOURCES as BALANCE_SOURCES
+from .balance import TESTED as BALANCE_TESTED
+from .balance import balance_column
 from .generator import FilterTuning
 from .kalman import KalmanResidual
 from .kinematic import NAME as KINEMATIC
@@ -34,6 +38,7 @@ from .pipeline import Diagnoser, prepare
 from .rules import load_rules
 
 MIN_HOURS_WARNING = 0.5
+SLOW = (*OPENING, BALANCE)  # the statistics built from the whitened pressure residuals, already scaled
 MAPPED_FLOOR = 2.0
 # The pressures against the opening (engine.opening) are slow statistics: long excursions, few in
 # a few minutes, and a fresh log of another length and profile goes further (on the foreign rig
@@ -49,6 +54,14 @@ OPENING_FLOOR = 3.0
 # and on the quick suite (benchmarks/long_healthy.py [--seed-shift 10]; BENCHMARKS.md "The test
 # against the opening on by default").
 OPENING_DEFAULT = True
+# The chambers' balance (engine.balance), for the leaks: a slow statistic like the opening's, with
+# the same exponential tail and floor (SLOW, below). Off unless asked for (calibrate's ``balance``,
+# `fit --balance-test`, benchmarks/detection.py --balance): it finds 3 more of the quick foreign
+# suite's 120 nominal faults, but the model has no supply droop, and on foreign rig f5's 10 min
+# open-loop square log of the second set (wider strokes than its training square) the droop holds
+# the sum of the pressure residuals at -0.14 sigma, a nominal leak's size, and the test crossed its
+# threshold 12.8 x (BENCHMARKS.md, "The chambers' balance").
+BALANCE_DEFAULT = False
 # Thresholds are set on held-out residuals: with CROSS_MIN_LOGS healthy logs or more, each log is seen
 # through maps fitted on the others (at most CROSS_FOLDS fits, logs grouped round-robin), as a fresh
 # log of another profile will be seen. A map fitted on a log explains that log's model error better
@@ -132,9 +145,9 @@ def floor_for(rname: str, norm: ChannelNorm, held_out: bool = False) -> float:
     never below MAPPED_FLOOR x the largest seen. On rig f1 a fresh closed-loop healthy log took the
     kinematic residual to 0.93 x a threshold set at 1.25 x (BENCHMARKS.md, "The kinematic residual";
     measured before the benchmark plant's accelerometer artefact was fixed, which made part of it).
-    The pressures against the opening: OPENING_FLOOR. Every threshold is also at least
-    evaluate.min_threshold (4 clipped samples)."""
-    if rname in OPENING:
+    The pressures against the opening and the chambers' balance: OPENING_FLOOR. Every threshold is
+    also at least evaluate.min_threshold (4 clipped samples)."""
+    if rname in SLOW:
         return OPENING_FLOOR
     if held_out and norm.error_map is not None:
         return CROSS_FLOOR
@@ -278,7 +291,8 @@ def choose_model_error(model, preps, tuning: FilterTuning) -> FilterTuning:
 
 def _detection_view(model, gen, rnames, r, zs, u, mask, t, norms) -> np.ndarray:
     """One healthy log's residuals as detection sees them under ``norms``: normalised, through the
-    error maps and whitened, and the pressures against the opening built from them."""
+    error maps and whitened, and the pressures against the opening and the chambers' balance built
+    from them."""
     x = np.empty_like(r)
     for j, rname in enumerate(rnames):
         n = norms[rname]
@@ -290,6 +304,8 @@ def _detection_view(model, gen, rnames, r, zs, u, mask, t, norms) -> np.ndarray:
     for name, source in zip(OPENING, OPENING_SOURCES):
         if name in rnames:
             x[:, rnames.index(name)] = opening_columns(x, [rnames.index(source)], u, t, t[0])[:, 0]  # one run a log
+    if BALANCE in rnames:
+        x[:, rnames.index(BALANCE)] = balance_column(x, [rnames.index(s) for s in BALANCE_SOURCES], t, t[0])
     return x
 
 
@@ -318,14 +334,15 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
               source: str = "pneudiag fit", progress: Callable[[str], None] | None = None,
               error_map: bool = True, ar_order: int = DEFAULT_ORDER,
               max_tail_shape: float | None = None, model_error: bool = True,
-              opening: bool | None = None) -> tuple[Calibration, list[str]]:
+              opening: bool | None = None, balance: bool | None = None) -> tuple[Calibration, list[str]]:
     """A calibration from healthy ``logs`` (name, actuator log, valve null or None), and notes.
 
     ``model_error``: choose the detection filter's relative flow and force errors on these logs
     (``choose_model_error``) unless ``tuning`` is given with them set.
 
     ``opening``: test the pressure residuals against the commanded opening too (engine.opening);
-    None: OPENING_DEFAULT (on: the note there says why).
+    None: OPENING_DEFAULT (on: the note there says why). ``balance``: test the sum of the two
+    pressure residuals (engine.balance); None: BALANCE_DEFAULT.
 
     ``error_map``: learn each residual's systematic model error, scale and colour on these logs
     and take them out before the CUSUMs (engine.modelerror); ``ar_order`` is the whitening
@@ -350,7 +367,8 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     # the kinematic residual (engine.kinematic) and the pressures against the opening (engine.opening)
     # are learnt with the others where their readings are logged
     base = Calibration(tuning=tuning, false_alarm_hours=false_alarm_hours, source=source, kinematic=True,
-                       opening=OPENING_DEFAULT if opening is None else opening)
+                       opening=OPENING_DEFAULT if opening is None else opening,
+                       balance=BALANCE_DEFAULT if balance is None else balance)
     diag = Diagnoser(rig, load_rules(), base, keep_traces=False)
     per_log = []  # (filter, residual names, raw residuals, prior states, commanded opening, mask, times)
     seconds = 0.0
@@ -386,7 +404,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         if rname in maps:
             norms[rname] = ChannelNorm(error_map=maps[rname])
             continue
-        if rname in OPENING:  # built from the pressure residuals as detection sees them (below), already scaled
+        if rname in SLOW:  # built from the pressure residuals as detection sees them (below), already scaled
             norms[rname] = ChannelNorm()
             continue
         values = np.concatenate([r[~mask, rnames.index(rname)] for gen, rnames, r, zs, u, mask, _ in per_log
@@ -411,7 +429,9 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         for j, rname in enumerate(rnames):
             g, _ = cusum_run(x[:, j], mask, K_MEAN, K_VAR, np.zeros(3), evaluate.CLIP)
             for i, kind in enumerate(KINDS):
-                if kind == "var" and rname in OPENING:  # it would repeat the pressure residual's (engine.opening)
+                if kind == "var" and rname in SLOW:  # it would repeat the pressure residuals' (engine.opening)
+                    continue
+                if rname == BALANCE and kind not in BALANCE_TESTED:  # air gained is no leak (engine.balance)
                     continue
                 peaks.setdefault((rname, kind), []).append(excursion_peaks(g[:, i]))
     # The budget is the actuator's: any of its statistics may raise the one false alarm per
@@ -420,7 +440,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     per_statistic_hours = false_alarm_hours * len(peaks)
 
     def shape_for(rname: str) -> float:
-        if rname in OPENING:
+        if rname in SLOW:
             # A CUSUM of increments with a negative drift has excursion maxima with an exponential
             # tail (Cramer-Lundberg); the slow statistics against the opening have few, long
             # excursions in a few minutes, to which a fitted shape is noise.
@@ -433,11 +453,14 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         setattr(norms[rname], f"h_{kind}", h)
     firmness = threshold_firmness(peaks, x_cal, hours, per_statistic_hours, norms, shape_for, held_out)
     for rname, n in norms.items():
-        if n.error_map is not None and rname not in OPENING:
+        if n.error_map is not None and rname not in SLOW:
             n.h_up, n.h_down = max(n.h_up, SIGN_FLOOR * n.h_down), max(n.h_down, SIGN_FLOOR * n.h_up)
-    for rname in OPENING:
+    for rname in SLOW:
         if rname in norms:
             norms[rname].h_var = math.inf  # not tested
+    if BALANCE in norms:
+        for kind in set(KINDS) - set(BALANCE_TESTED):
+            setattr(norms[BALANCE], f"h_{kind}", math.inf)
     if firmness is not None:
         notes.append(firmness)
     if held_out:
@@ -450,7 +473,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
                      f"{false_alarm_hours:g} h extrapolate {false_alarm_hours / hours:.0f} x beyond what was seen; "
                      f"{MIN_HOURS_WARNING * 60:.0f} min or more of healthy logs, over the profiles the rig runs, make them firmer")
     cal = Calibration(norms, base.tuning, false_alarm_hours, hours, source, kinematic=KINEMATIC in norms,
-                      end_stops=end_stops, opening=any(n in norms for n in OPENING))
+                      end_stops=end_stops, opening=any(n in norms for n in OPENING), balance=BALANCE in norms)
     notes.extend(stop_notes)
     return cal, notes
 

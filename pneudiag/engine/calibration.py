@@ -31,6 +31,8 @@ class Calibration:
     end_stops: dict = field(default_factory=dict)
     # The pressure residuals against the commanded opening (engine.opening) are tested: set by `calibrate`.
     opening: bool = False
+    # The two chamber-pressure residuals summed (engine.balance) are tested: set by `calibrate`.
+    balance: bool = False
 
     @property
     def calibrated(self) -> bool:
@@ -50,6 +52,7 @@ class Calibration:
             "residuals": {name: n.to_dict() for name, n in sorted(self.norms.items())},
             **({"kinematic": True} if self.kinematic else {}),
             **({"opening": True} if self.opening else {}),
+            **({"balance": True} if self.balance else {}),
             **({"end_stops": dict(self.end_stops)} if self.end_stops else {}),
         }
 
@@ -59,7 +62,8 @@ class Calibration:
         norms = {name: ChannelNorm.from_dict(v) for name, v in d.get("residuals", {}).items()}
         return cls(norms, tuning, float(d.get("false_alarm_hours", DEFAULT_FALSE_ALARM_HOURS)),
                    float(d.get("healthy_hours", 0.0)), str(d.get("source", "rig file")), bool(d.get("kinematic", False)),
-                   {k: float(v) for k, v in d.get("end_stops", {}).items()}, bool(d.get("opening", False)))
+                   {k: float(v) for k, v in d.get("end_stops", {}).items()}, bool(d.get("opening", False)),
+                   bool(d.get("balance", False)))
 
 
 def _is_builtin(rig: Rig) -> bool:

@@ -46,6 +46,7 @@ from .kinematic import kinematic_run
 from . import evaluate
 from .evaluate import K_MEAN, K_VAR
 from .modelerror import WHITEN_WORK, normalise_whiten_into
+from .balance import balance_into
 from .opening import opening_into
 from .monitor import ARMED, GAP_FACTOR
 from .stages import _cusum_block_into, causal_mask_into, plausibility_counts
@@ -64,13 +65,13 @@ F_SLOTS = ("const", "params", "F", "q", "r", "scale", "mean", "std", "beta", "ga
            "mstate", "clock", "pl_max", "pl_min", "z", "P", "whist", "ht", "hu", "hY", "hzs", "hsupply", "g", "peak",
            "times", "xout", "kconst", "kst", "kP", "kxr", "kar", "work")
 I_SLOTS = ("cols_used", "mcounts", "pl_n", "pl_low", "wcounts", "hend", "last_zero", "count", "crossout", "handled",
-           "osrc")
+           "osrc", "bsrc")
 B_SLOTS = ("used", "active", "hmask", "fired", "maskout", "krm", "bwork")
 (FS_CONST, FS_PARAMS, FS_F, FS_Q, FS_R, FS_SCALE, FS_MEAN, FS_STD, FS_BETA, FS_GAMMA, FS_AR, FS_SD, FS_LO, FS_HI, FS_H,
  FS_MSTATE, FS_CLOCK, FS_PLMAX, FS_PLMIN, FS_Z, FS_P, FS_WHIST, FS_HT, FS_HU, FS_HY, FS_HZS, FS_HSUPPLY, FS_G, FS_PEAK,
  FS_TIMES, FS_XOUT, FS_KCONST, FS_KST, FS_KP, FS_KXR, FS_KAR, FS_WORK) = range(len(F_SLOTS))
 (IS_COLSUSED, IS_MCOUNTS, IS_PLN, IS_PLLOW, IS_WCOUNTS, IS_HEND, IS_LASTZERO, IS_COUNT, IS_CROSSOUT,
- IS_HANDLED, IS_OSRC) = range(len(F_SLOTS), len(F_SLOTS) + len(I_SLOTS))
+ IS_HANDLED, IS_OSRC, IS_BSRC) = range(len(F_SLOTS), len(F_SLOTS) + len(I_SLOTS))
 BS_USED, BS_ACTIVE, BS_HMASK, BS_FIRED, BS_MASKOUT, BS_KRM, BS_BWORK = range(len(F_SLOTS) + len(I_SLOTS),
                                                                             len(F_SLOTS) + len(I_SLOTS) + len(B_SLOTS))
 RING = ("ht", "hu", "hY", "hzs", "hsupply", "hmask")  # History's rows, (cap, ...)
@@ -110,7 +111,7 @@ def frame_buffer(max_n: int, width: int) -> np.ndarray:
 def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, active, mean, std, beta, gamma, ar, sd,
                lo, hi, h, mstate, clock, mcounts, pl_n, pl_low, pl_max, pl_min, z, P, whist, wcounts, ht, hu, hY, hmask, hzs,
                hsupply, hend, g, last_zero, fired, peak, times, count, xout, maskout, crossout, kconst, kst, kP, kxr, kar,
-               krm, osrc, work, bwork, judge):
+               krm, osrc, bsrc, work, bwork, judge):
     """One armed push of samples t (n,) with readings R[:, cols[c]] (SI) for each of INPUTS;
     with ``judge`` False, a latched monitor's (the filter, mask and ring buffer go on, the
     CUSUMs are not run: Monitor._evaluate does nothing when latched).
@@ -121,12 +122,13 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
     every state array as it was. kconst (8,): the kinematic residual's constants (KinematicResidual.
     constants, then its healthy mean and std), empty where the monitor has none; kst, kP, kxr, kar,
     krm its state (engine.kinematic). osrc: the columns of x the pressures against the opening are
-    built on (engine.opening; empty where the monitor has none). work, bwork: the step's work
+    built on (engine.opening; empty where the monitor has none); bsrc: those the chambers' balance
+    is (engine.balance; empty where it has none). work, bwork: the step's work
     arrays (work_sizes), bwork's first xout.shape[0] entries all False (the filter's mask: it
     tracks through masked samples)."""
     n = t.shape[0]
     m_kin = cols_used.shape[0] + (1 if kconst.shape[0] > 0 else 0)
-    m = m_kin + osrc.shape[0]
+    m = m_kin + osrc.shape[0] + (1 if bsrc.shape[0] > 0 else 0)
     # Monitor.push / _process: in order (NaN compares False) and no interval longer than GAP_FACTOR dt
     prev = times[1]
     if n == 0 or n > xout.shape[0] or not (times[0] == prev):
@@ -208,12 +210,14 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
             for j in range(m_kin - 1):
                 xk[i, j] = x[i, j]
             xk[i, m_kin - 1] = (kin[i] - kconst[6]) / kconst[7]
-    elif osrc.shape[0] > 0:
+    elif osrc.shape[0] > 0 or bsrc.shape[0] > 0:
         for i in range(n):
             for j in range(m_kin):
                 xk[i, j] = x[i, j]
     if osrc.shape[0] > 0:  # ResidualStage.finish's columns against the opening, after those
         opening_into(xk, osrc, u, t, clock[0], xk, m_kin)  # clock[0]: the filter run's start
+    if bsrc.shape[0] > 0:  # and the chambers' balance, last
+        balance_into(xk, bsrc, t, clock[0], xk, m - 1)
     if m > cols_used.shape[0]:
         x = xk
     # History.append
@@ -275,7 +279,7 @@ def _monitor_step(t, R, cols, Fb, Ib, Bb, row, judge):
         _slot(Ib, row, IS_COUNT), _slot(Fb, row, FS_XOUT).reshape((maxn, mk)), _slot(Bb, row, BS_MASKOUT),
         _slot(Ib, row, IS_CROSSOUT).reshape((mk, 3, 2)), _slot(Fb, row, FS_KCONST), _slot(Fb, row, FS_KST),
         _slot(Fb, row, FS_KP).reshape((3, 3)), _slot(Fb, row, FS_KXR), _slot(Fb, row, FS_KAR), _slot(Bb, row, BS_KRM),
-        _slot(Ib, row, IS_OSRC), _slot(Fb, row, FS_WORK), _slot(Bb, row, BS_BWORK), judge)
+        _slot(Ib, row, IS_OSRC), _slot(Ib, row, IS_BSRC), _slot(Fb, row, FS_WORK), _slot(Bb, row, BS_BWORK), judge)
     if code != NOT_HANDLED:
         _slot(Ib, row, IS_HANDLED)[0] += 1
     return code
@@ -351,7 +355,8 @@ class FastPath:
         self.i = {"cols_used": np.flatnonzero(gen.used), "mcounts": (msk, "_counts"), "pl_n": (pl, "_n"),
                   "pl_low": (pl, "_low"), "wcounts": (wh, "counts"), "hend": (hist, "_end"),
                   "last_zero": (cus, "last_zero"), "count": (mon, "_count"), "crossout": np.zeros((m, 3, 2), np.int64),
-                  "handled": np.zeros(1, np.int64), "osrc": np.array(stage.opening_src, dtype=np.int64)}
+                  "handled": np.zeros(1, np.int64), "osrc": np.array(stage.opening_src, dtype=np.int64),
+                  "bsrc": np.array(stage.balance_src, dtype=np.int64)}
         self.b = {"used": gen.used, "active": np.array(wh.active, dtype=np.bool_), "hmask": (hist, "mask"),
                   "fired": (cus, "fired"), "maskout": np.zeros(self.max_n, np.bool_),
                   "krm": (kin, "rm_ring") if kin is not None else np.ones(kstate["kxr"].size, np.bool_),

@@ -293,6 +293,16 @@ class ResidualStage:
             if src:
                 self.opening_src = np.array(src, dtype=np.int64)
                 self.names = self.names + list(opening.NAMES)
+        # engine.balance: the two chamber-pressure residuals summed (the leaks), where the calibration
+        # has it and both pressures are logged; after the opening's columns
+        self.balance_src = np.zeros(0, dtype=np.int64)
+        if diagnoser.calibration.balance:
+            from . import balance
+
+            src = balance.sources_in(self.gen.residual_names)
+            if src:
+                self.balance_src = np.array(src, dtype=np.int64)
+                self.names = self.names + [balance.NAME]
         self._z: np.ndarray | None = None
         self._P: np.ndarray | None = None
 
@@ -325,7 +335,7 @@ class ResidualStage:
         from .kalman import initial_state
 
         self.z, self.P = initial_state(self.diagnoser.model, block)
-        self.t0 = float(block.t[0])  # the filter run's start (engine.opening.SETTLE_S)
+        self.t0 = float(block.t[0])  # the filter run's start (engine.opening and engine.balance: SETTLE_S)
         self.whitener.reset()
         if self.kin is not None:
             self.kin.reset()
@@ -368,6 +378,10 @@ class ResidualStage:
             from .opening import opening_columns
 
             x = np.column_stack([x, opening_columns(x, self.opening_src, block.u_open, block.t, self.t0)])
+        if len(self.balance_src):
+            from .balance import balance_column
+
+            x = np.column_stack([x, balance_column(x, self.balance_src, block.t, self.t0)])
         return x, zs, innov, svar
 
 

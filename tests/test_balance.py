@@ -1,0 +1,120 @@
+"""The chambers' balance (engine.balance): the column, its calibration, the rig file, and a leak it
+finds on an independent plant that the other tests miss."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from pneudiag.engine import balance
+from pneudiag.engine.calibrate import OPENING_FLOOR, calibrate
+from pneudiag.engine.calibration import Calibration
+from pneudiag.engine.evaluate import CLIP, K_MEAN
+from pneudiag.engine.pipeline import Diagnoser
+from pneudiag.engine.rules import load_rules
+from pneudiag.model.params import Rig
+from pneudiag.rigfile import dump_rig, rig_from_dict
+from pneudiag.sim.simulate import SimConfig, simulate
+
+from commissioning import commissioned
+
+RIG = Rig()
+PLANT = replace(RIG, valve=replace(RIG.valve, critical_pressure_ratio=0.3, spool_time_constant_s=0.008))
+
+
+def test_the_column_is_the_scaled_sum_clipped_and_nan_where_a_pressure_is():
+    x = np.array([[0.1, 9.0, -0.3], [0.2, 9.0, 0.2], [5.0, 9.0, 5.0], [np.nan, 9.0, 0.1], [-0.05, 9.0, -0.05]])
+    z = balance.balance_column(x, [0, 2], np.full(5, 10.0), 0.0)
+    c = balance.C_SCALE
+    assert c * balance.K_SHIFT == pytest.approx(K_MEAN)  # the mean CUSUM's k is K_SHIFT in units of the sum
+    assert z[0] == pytest.approx(c * (0.1 - 0.3) / math.sqrt(2)) and z[1] == pytest.approx(c * 0.4 / math.sqrt(2))
+    assert z[2] == pytest.approx(CLIP)  # one wild sample adds at most what any residual's does
+    assert np.isnan(z[3])
+    # opposite-signed residuals (the valve's and the air's model error) cancel; same-signed add
+    assert z[4] == pytest.approx(-c * 0.1 / math.sqrt(2))
+    assert balance.balance_column(np.array([[0.3, -0.3]]), [0, 1], np.array([5.0]), 0.0)[0] == 0.0
+
+
+def test_not_tested_while_a_run_settles():
+    t = np.arange(0.0, 6.0, 0.5) + 50.0
+    z = balance.balance_column(np.ones((t.size, 2)), [0, 1], t, 50.0)
+    settling = t - 50.0 < balance.SETTLE_S
+    assert settling.sum() == 6 and np.isnan(z[settling]).all() and np.isfinite(z[~settling]).all()
+
+
+def test_sources_need_both_chamber_pressures():
+    assert balance.sources_in(["kalman.position", "kalman.pressure_p", "kalman.pressure_n"]) == [1, 2]
+    assert balance.sources_in(["kalman.pressure_n", "kalman.acceleration"]) == []
+
+
+@pytest.fixture(scope="module")
+def calibrated():
+    logs = []
+    for i, seed in enumerate((41, 42)):
+        log, _ = simulate(PLANT, SimConfig(profile=("track", "square")[i], duration_s=20.0, seed=seed, frequency_hz=0.4))
+        logs.append((f"h{seed}", log.actuator(), None))
+    with_balance, _ = calibrate(logs, RIG, balance=True)  # `fit --balance-test`
+    without, _ = calibrate(logs, RIG)  # off by default (engine.calibrate.BALANCE_DEFAULT)
+    return logs, with_balance, without
+
+
+def test_calibration_learns_its_mean_thresholds_and_leaves_its_variance_untested(calibrated):
+    logs, cal, without = calibrated
+    assert cal.balance and not without.balance and without.opening
+    assert balance.NAME in cal.norms and balance.NAME not in without.norms
+    diag = Diagnoser(replace(RIG, calibration=cal.to_dict()), load_rules(), keep_traces=True)
+    traces = [diag.diagnose_actuator(a, "h").traces for _, a, _ in logs]
+    n = cal.norm(balance.NAME)
+    assert math.isinf(n.h_var) and math.isinf(n.h_up) and n.error_map is None and (n.mean, n.std) == (0.0, 1.0)
+    # at least OPENING_FLOOR x the largest excursion on these healthy logs
+    peak = max(float(np.max(tr.statistics[f"{balance.NAME}:down"])) for tr in traces)
+    assert peak > 0.0 and math.isfinite(n.h_down) and n.h_down >= OPENING_FLOOR * peak * (1 - 1e-9)
+    res = diag.diagnose_actuator(logs[0][1], "h")
+    assert res.status == "healthy" and f"{balance.NAME}:down" in res.traces.statistics
+    # air gained (up) and the variance are not tested, and not shown
+    assert not {f"{balance.NAME}:up", f"{balance.NAME}:var"} & set(res.traces.statistics)
+
+
+def test_it_round_trips_through_the_rig_file_and_an_older_calibration_runs_as_before(calibrated):
+    logs, cal, _ = calibrated
+    rig = rig_from_dict(tomllib.loads(dump_rig(replace(RIG, calibration=cal.to_dict()))))
+    again = Calibration.from_dict(rig.calibration)
+    assert again.balance and math.isinf(again.norm(balance.NAME).h_var)
+    assert again.norm(balance.NAME).h_down == pytest.approx(cal.norm(balance.NAME).h_down)
+    d = cal.to_dict()
+    d.pop("balance")  # a rig file calibrated before engine.balance
+    old = Diagnoser(replace(RIG, calibration=Calibration.from_dict(d).to_dict()), load_rules(),
+                    keep_traces=True).diagnose_actuator(logs[1][1], "h")
+    new = Diagnoser(replace(RIG, calibration=cal.to_dict()), load_rules(), keep_traces=True).diagnose_actuator(
+        logs[1][1], "h")
+    assert not any(k.startswith("balance.") for k in old.traces.statistics)
+    assert set(old.traces.residuals) < set(new.traces.residuals)
+    for name, r in old.traces.residuals.items():  # the columns before it are untouched
+        np.testing.assert_array_equal(new.traces.residuals[name], r, err_msg=name)
+
+
+def _analyse(rig_model, log):
+    from pneudiag.analysis import Analyzer
+
+    return list(Analyzer(rig_model, load_rules(), keep_traces=False).analyze_log(log, "t"))[0]
+
+
+def test_a_chamber_leak_the_other_tests_miss_is_found_by_the_balance(foreign_f2):
+    """The quick suite's f2 closed-loop sine-tracking log with a nominal chamber-n leak (5 % of the
+    valve's full opening) at 8 s: missed by the default calibration, which leaves the balance out
+    (BENCHMARKS.md, "The chambers' balance"); with it, found within a second of the onset and named."""
+    from foreign import Fault, LogSpec, nominal_faults, simulate_log
+
+    plant, fitted, logs = foreign_f2
+    size = next(s for c, comp, k, s in nominal_faults(plant) if (c, comp, k) == ("leakage", "chamber_n", "external"))
+    log, _ = simulate_log(plant, LogSpec("track-sine", 20.0, 100_364, (Fault("leakage", "chamber_n", "external", 8.0, size),)))
+    res = _analyse(commissioned(fitted, logs, balance=True), log)
+    assert res.status == "faulty"
+    f = res.faults[0]
+    assert (f.cls, f.component, f.kind) == ("leakage", "chamber_n", "external")
+    assert 8.0 <= f.detected_s <= 9.0 and f.evidence[0].startswith(f"{balance.NAME} (down)"), (f.detected_s, f.evidence)
+    assert _analyse(fitted, log).status == "healthy"
