@@ -103,18 +103,53 @@ def _analyse(rig_model, log):
     return list(Analyzer(rig_model, load_rules(), keep_traces=False).analyze_log(log, "t"))[0]
 
 
-def test_a_chamber_leak_the_other_tests_miss_is_found_by_the_balance(foreign_f2):
-    """The quick suite's f2 closed-loop sine-tracking log with a nominal chamber-n leak (5 % of the
-    valve's full opening) at 8 s: missed by the default calibration, which leaves the balance out
-    (BENCHMARKS.md, "The chambers' balance"); with it, found within a second of the onset and named."""
+@pytest.fixture(scope="module")
+def leak_f2(foreign_f2):
+    """conftest's f2 calibrated with `fit --balance-test`, and the quick suite's f2 closed-loop
+    sine-tracking log with a nominal chamber-n leak (5 % of the valve's full opening) from 8 s."""
     from foreign import Fault, LogSpec, nominal_faults, simulate_log
 
     plant, fitted, logs = foreign_f2
     size = next(s for c, comp, k, s in nominal_faults(plant) if (c, comp, k) == ("leakage", "chamber_n", "external"))
     log, _ = simulate_log(plant, LogSpec("track-sine", 20.0, 100_364, (Fault("leakage", "chamber_n", "external", 8.0, size),)))
-    res = _analyse(commissioned(fitted, logs, balance=True), log)
+    return fitted, commissioned(fitted, logs, balance=True), log
+
+
+def test_a_chamber_leak_the_other_tests_miss_is_found_by_the_balance(leak_f2):
+    """Missed by the default calibration, which leaves the balance out (BENCHMARKS.md, "The
+    chambers' balance"); with it, found within a second of the onset and named."""
+    fitted, with_balance, log = leak_f2
+    res = _analyse(with_balance, log)
     assert res.status == "faulty"
     f = res.faults[0]
     assert (f.cls, f.component, f.kind) == ("leakage", "chamber_n", "external")
     assert 8.0 <= f.detected_s <= 9.0 and f.evidence[0].startswith(f"{balance.NAME} (down)"), (f.detected_s, f.evidence)
     assert _analyse(fitted, log).status == "healthy"
+
+
+def test_a_fault_whose_fitted_size_is_not_told_from_zero_does_not_explain_the_alarm(leak_f2, monkeypatch):
+    """engine.isolate.SIZE_Z_MIN: a candidate's size state can wander over the window and soak up
+    model error; a fitted size within SIZE_Z_MIN standard deviations of zero is no explanation,
+    however much likelihood the wandering bought. Every fit the isolation ranks on the leak above
+    is checked against the rule, and the rule has to have excluded some."""
+    from pneudiag.engine import isolate, pipeline
+
+    _, with_balance, log = leak_f2
+    ranked_fits = []
+    real_rank = isolate.rank
+
+    def spy(fits, rules):  # the real ranking, its inputs kept
+        ranked_fits.extend(fits)
+        return real_rank(fits, rules)
+
+    monkeypatch.setattr(pipeline, "rank", spy)
+    res = _analyse(with_balance, log)
+    assert res.faults and (res.faults[0].component, res.faults[0].kind) == ("chamber_n", "external")
+    sized = [f for f in ranked_fits if f.theta is not None and f.theta_std]
+    excluded = [f for f in sized if abs(f.theta) < isolate.SIZE_Z_MIN * f.theta_std]
+    assert excluded and all(not f.consistent and "standard deviations" in f.evidence[-1] for f in excluded)
+    for f in sized:
+        if f not in excluded and f.rule.lower <= f.theta <= f.rule.upper:
+            assert f.consistent, f.rule.id
+    winner = next(f for f in ranked_fits if f.rule.id == "leakage/chamber_n/external")
+    assert winner.consistent and winner.theta >= isolate.SIZE_Z_MIN * winner.theta_std

@@ -34,6 +34,12 @@ from .rules import FaultRule, Rules
 AIR_DENSITY_ANR = 1.185  # kg/m^3 at 20 degC, 1 atm, 65 % RH (ISO 8778 ANR), for l/min (ANR)
 _P0_WINDOW = np.array([2e3, 2e3, 1e-4, 0.01, 0.02]) ** 2
 STUCK_SEARCH_S = 1.0  # a stuck reading's run may start this long after the estimated onset
+# A parametric fault is an explanation only if its fitted size is told from zero: |theta| at least
+# SIZE_Z_MIN of its standard deviation at the window's end. The augmented filter's size state can
+# also wander over the window and soak up model error, and its likelihood gain then says nothing
+# about a fault: on foreign rig f3 a nominal chamber-n leak was named a position gain of -0.05 %
+# (0.3 sd from zero), with a larger gain than the leak's own fit (66 sd from zero; dev run).
+SIZE_Z_MIN = 2.0
 
 
 @dataclass
@@ -313,11 +319,15 @@ def fit_candidate(model: ActuatorModel, w: Window, rule: FaultRule, rules: Rules
         tail = zs[-max(10, len(zs) // 10):, col]
         theta = float(np.mean(tail))
         theta_std = float(math.sqrt(max(P_end[col, col], 0.0)))
-        consistent = rule.lower <= theta <= rule.upper
-        fit = CandidateFit(rule, gain, theta, theta_std, consistent, 1.0,
+        within = rule.lower <= theta <= rule.upper
+        told = not theta_std > 0.0 or abs(theta) >= SIZE_Z_MIN * theta_std
+        fit = CandidateFit(rule, gain, theta, theta_std, within and told, 1.0,
                            [f"fitting it raises the log-likelihood by {gain:.1f} over the healthy model"], {})
-        if not consistent:
+        if not within:
             fit.evidence.append(f"but its size {theta:.3g} (SI) is outside [{rule.lower:g}, {rule.upper:g}]")
+        elif not told:
+            fit.evidence.append(f"but its size {theta:.3g} (SI) is within {SIZE_Z_MIN:g} standard deviations "
+                                f"({theta_std:.3g}) of none")
     if fit is None:
         return None
     fit.signature_factor, notes = _signature(rule, w, rules)
