@@ -158,16 +158,18 @@ def test_absent_channels_read_nan_alike(diagnoser):
     assert [e["event"] for e in events] == ["detection", "mismatch"] and res["status"] == "error"
 
 
-@pytest.fixture(scope="module")
-def mapped():
-    """A calibration with the model-error map, fitted on healthy logs of a plant whose valve is not the model's."""
+@pytest.fixture(scope="module", params=[False, True], ids=["default", "balance"])
+def mapped(request):
+    """A calibration with the model-error map, fitted on healthy logs of a plant whose valve is not the model's;
+    and the same with the chambers' balance (engine.balance, `fit --balance-test`), the step's last column."""
     logs = []
     for i, seed in enumerate((31, 32)):
         log, _ = simulate(PLANT, SimConfig(profile=("track", "square")[i], duration_s=20.0, seed=seed, frequency_hz=0.4))
         logs.append((f"h{seed}", log.actuator(), None))
-    cal, _ = calibrate(logs, RIG, opening=True)
+    cal, _ = calibrate(logs, RIG, opening=True, balance=request.param)
     assert any(cal.norm(n).error_map is not None for n in ("kalman.pressure_p", "kalman.pressure_n"))
     assert cal.opening  # and the pressures against the opening (engine.opening), which the step computes too
+    assert cal.balance == request.param
     return Diagnoser(replace(RIG, calibration=cal.to_dict()), load_rules(), keep_traces=False)
 
 

@@ -32,7 +32,7 @@ clipped so that one wild sample adds at most evaluate.CLIP. Only the air lost is
 no leak adds air to both chambers, and the healthy model error does, at times. On the 10 min
 healthy logs of benchmarks/long_healthy.py the "up" statistic, calibrated as the other, came
 within 0.5-0.9 of its threshold on four logs and crossed it on one (f5 track of the second set,
-at 32.9 s), where "down" stayed within 0.65 (BENCHMARKS.md, "The chambers' balance"). Its
+1.80 x at 32.9 s, where "down" peaked at 0.47; BENCHMARKS.md, "The chambers' balance"). Its
 variance statistic would repeat the pressure residuals', so calibration leaves that threshold
 infinite too, as for engine.opening. Causal:
 each sample alone, given when its filter run started (SETTLE_S, as engine.opening: a cold plant is
