@@ -26,9 +26,20 @@ RIG = Rig()
 PLANT = replace(RIG, valve=replace(RIG.valve, critical_pressure_ratio=0.3, spool_time_constant_s=0.008))
 
 
+PS = RIG.supply.supply_pressure_Pa
+
+
+def column(x, src, t, t0, u=None, zs=None, gate=None):
+    """balance_column with the valve at its null (no draw) unless told otherwise."""
+    n = len(t)
+    u = np.zeros(n) if u is None else u
+    zs = np.full((n, 5), PS) if zs is None else zs
+    return balance.balance_column(x, src, t, t0, u, zs, balance.new_gate(PS, 0.3) if gate is None else gate)
+
+
 def test_the_column_is_the_scaled_sum_clipped_and_nan_where_a_pressure_is():
     x = np.array([[0.1, 9.0, -0.3], [0.2, 9.0, 0.2], [5.0, 9.0, 5.0], [np.nan, 9.0, 0.1], [-0.05, 9.0, -0.05]])
-    z = balance.balance_column(x, [0, 2], np.full(5, 10.0), 0.0)
+    z = column(x, [0, 2], np.full(5, 10.0), 0.0)
     c = balance.C_SCALE
     assert c * balance.K_SHIFT == pytest.approx(K_MEAN)  # the mean CUSUM's k is K_SHIFT in units of the sum
     assert z[0] == pytest.approx(c * (0.1 - 0.3) / math.sqrt(2)) and z[1] == pytest.approx(c * 0.4 / math.sqrt(2))
@@ -36,12 +47,54 @@ def test_the_column_is_the_scaled_sum_clipped_and_nan_where_a_pressure_is():
     assert np.isnan(z[3])
     # opposite-signed residuals (the valve's and the air's model error) cancel; same-signed add
     assert z[4] == pytest.approx(-c * 0.1 / math.sqrt(2))
-    assert balance.balance_column(np.array([[0.3, -0.3]]), [0, 1], np.array([5.0]), 0.0)[0] == 0.0
+    assert column(np.array([[0.3, -0.3]]), [0, 1], np.array([5.0]), 0.0)[0] == 0.0
+
+
+def test_not_tested_while_the_valve_draws_more_than_the_healthy_logs_did():
+    dt = 1e-3
+    t = 10.0 + dt * np.arange(6000)  # a log from 10 s: its first SETTLE_S not tested
+    u = np.zeros(t.size)
+    i0 = 3500
+    u[i0:i0 + 100] = 0.5  # a stroke: the valve half open into chamber p
+    zs = np.full((t.size, 5), 0.3 * PS)  # chamber p well below the supply: choked, the flow function's full value
+    x = np.full((t.size, 2), -0.2)
+    # the draw low-passed with DRAW_TAU_S: w = 0.5 (1 - exp(-(t - t_on) / tau)) over the stroke
+    w_end = 0.5 * (1 - math.exp(-0.1 / balance.DRAW_TAU_S))  # after its 100 samples
+    gate = balance.new_gate(PS, 0.3)  # no limit: everything tested, and the largest w recorded
+    assert np.isfinite(column(x, [0, 1], t, 0.0, u, zs, gate)).all()
+    assert gate[balance.G_PEAK] == pytest.approx(w_end, rel=1e-9) and gate[balance.G_T] == t[-1]
+    assert balance.largest_draw(x, [0, 1], t, u, zs, np.zeros(t.size, bool), PS, 0.3) == pytest.approx(w_end, rel=1e-9)
+    # a masked stroke does not widen the healthy envelope
+    masked = np.zeros(t.size, bool)
+    masked[i0 - 50:i0 + 1000] = True
+    assert balance.largest_draw(x, [0, 1], t, u, zs, masked, PS, 0.3) < 0.01
+    # limited to half that: untested from where w passes it until it has decayed below it again
+    limit = w_end / 2
+    gate = balance.new_gate(PS, 0.3, limit)
+    z = column(x, [0, 1], t, 10.0, u, zs, gate)
+    on = i0 + int(np.ceil(-balance.DRAW_TAU_S * math.log(1 - limit / 0.5) / dt))
+    off = i0 + 99 + int(np.ceil(balance.DRAW_TAU_S * math.log(w_end / limit) / dt))
+    assert np.isnan(z[:3000]).all() and np.isfinite(z[3001:on - 1]).all()  # the first SETTLE_S, then tested
+    assert np.isnan(z[on + 1:off - 1]).all() and np.isfinite(z[off + 1:]).all()
+    # carried from push to push: the same column in two pieces
+    g2 = balance.new_gate(PS, 0.3, limit)
+    two = np.concatenate([column(x[:i0 + 50], [0, 1], t[:i0 + 50], 10.0, u[:i0 + 50], zs[:i0 + 50], g2),
+                          column(x[i0 + 50:], [0, 1], t[i0 + 50:], 10.0, u[i0 + 50:], zs[i0 + 50:], g2)])
+    np.testing.assert_array_equal(np.isnan(two), np.isnan(z))
+    # a chamber at the supply draws nothing however wide the valve (the end stop of an open-loop square)
+    assert np.isfinite(column(x, [0, 1], t, 10.0, u, np.full((t.size, 5), PS), balance.new_gate(PS, 0.3, limit))[3001:]).all()
+    # the exhausting edge draws no supply air: an opening into chamber n reads chamber n's pressure
+    zn = zs.copy()
+    zn[:, 1] = PS
+    assert np.isfinite(column(x, [0, 1], t, 10.0, -u, zn, balance.new_gate(PS, 0.3, limit))[3001:]).all()
+    assert np.isnan(column(x, [0, 1], t, 10.0, -u, zs, balance.new_gate(PS, 0.3, limit))[i0 + 90])
+    # no valve command logged: nothing to gate on
+    assert np.isfinite(column(x, [0, 1], t, 10.0, np.full(t.size, np.nan), zs, balance.new_gate(PS, 0.3, limit))[3001:]).all()
 
 
 def test_not_tested_while_a_run_settles():
     t = np.arange(0.0, 6.0, 0.5) + 50.0
-    z = balance.balance_column(np.ones((t.size, 2)), [0, 1], t, 50.0)
+    z = column(np.ones((t.size, 2)), [0, 1], t, 50.0)
     settling = t - 50.0 < balance.SETTLE_S
     assert settling.sum() == 6 and np.isnan(z[settling]).all() and np.isfinite(z[~settling]).all()
 
@@ -75,6 +128,9 @@ def test_calibration_learns_its_mean_thresholds_and_leaves_its_variance_untested
     assert peak > 0.0 and math.isfinite(n.h_down) and n.h_down >= OPENING_FLOOR * peak * (1 - 1e-9)
     res = diag.diagnose_actuator(logs[0][1], "h")
     assert res.status == "healthy" and f"{balance.NAME}:down" in res.traces.statistics
+    # the draw gate is set beyond the largest draw of these logs: none of their samples is left out by it
+    assert math.isfinite(cal.balance_draw_max) and math.isinf(without.balance_draw_max)
+    assert all(np.isfinite(tr.residuals[balance.NAME][tr.time_s - tr.time_s[0] >= balance.SETTLE_S]).all() for tr in traces)
     # air gained (up) and the variance are not tested, and not shown
     assert not {f"{balance.NAME}:up", f"{balance.NAME}:var"} & set(res.traces.statistics)
 
@@ -85,7 +141,10 @@ def test_it_round_trips_through_the_rig_file_and_an_older_calibration_runs_as_be
     again = Calibration.from_dict(rig.calibration)
     assert again.balance and math.isinf(again.norm(balance.NAME).h_var)
     assert again.norm(balance.NAME).h_down == pytest.approx(cal.norm(balance.NAME).h_down)
+    assert 0 < cal.balance_draw_max < 1 and again.balance_draw_max == cal.balance_draw_max
     d = cal.to_dict()
+    d.pop("balance_draw_max")  # calibrated before the draw gate: no limit
+    assert math.isinf(Calibration.from_dict(d).balance_draw_max) and "balance_draw_max" not in without_gate_dict(d)
     d.pop("balance")  # a rig file calibrated before engine.balance
     old = Diagnoser(replace(RIG, calibration=Calibration.from_dict(d).to_dict()), load_rules(),
                     keep_traces=True).diagnose_actuator(logs[1][1], "h")
@@ -95,6 +154,10 @@ def test_it_round_trips_through_the_rig_file_and_an_older_calibration_runs_as_be
     assert set(old.traces.residuals) < set(new.traces.residuals)
     for name, r in old.traces.residuals.items():  # the columns before it are untouched
         np.testing.assert_array_equal(new.traces.residuals[name], r, err_msg=name)
+
+
+def without_gate_dict(d):
+    return Calibration.from_dict(d).to_dict()
 
 
 def _analyse(rig_model, log):

@@ -38,14 +38,19 @@ infinite too, as for engine.opening. Causal:
 each sample alone, given when its filter run started (SETTLE_S, as engine.opening: a cold plant is
 still filling its chambers for seconds, a bias of both chambers at once).
 
-Off by default (engine.calibrate.BALANCE_DEFAULT; `fit --balance-test` calibrates it). The model
-has no supply droop: a supply line that sags under the valve's draw fills the filling chamber
-more slowly than the model says while the exhausting one empties as predicted, which is air lost
-to the balance. On foreign rig f5's 10 min open-loop square log of the second long-log set (a
-wider square than its training square) that held c at -0.14 for the whole log, a nominal leak's
+The model has no supply droop: a supply line that sags under the valve's draw fills the filling
+chamber more slowly than the model says while the exhausting one empties as predicted, which is
+air lost to the balance. On foreign rig f5's 10 min open-loop square log of the second long-log set
+(a wider square than its training square) that held c at -0.14 for the whole log, a nominal leak's
 size, and the test crossed its threshold 12.8 x; simulated again with the plant's supply line
 ideal, c is +0.06 and the test stays at 0.12 of its threshold (dev runs; BENCHMARKS.md, "The
-chambers' balance").
+chambers' balance"). A droop model identified with the valve (branch `line`) found a line of 6.3 x
+the valve's opening on f5's training logs, against the plant's 2.3 x: 3 min of commissioning do
+not pin the droop down. So the test is left out where the valve draws more from the supply than
+it did on the healthy logs (the draw gate below): within those draws the droop's share of c is in
+the threshold. With it, that log's balance stays at 0.00 of its threshold and both long-log sets
+and the quick suite hold with no false alarm (BENCHMARKS.md, "The chambers' balance within the
+healthy logs' draws").
 """
 
 from __future__ import annotations
@@ -55,6 +60,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ..model.valve import flow_fn
 from .evaluate import CLIP, K_MEAN
 from .opening import SETTLE_S
 
@@ -69,25 +75,80 @@ X_CLIP = CLIP / C_SCALE  # one sample adds at most evaluate.CLIP, as any other r
 _ROOT2 = math.sqrt(2.0)
 
 
+# Not tested while the valve draws more air from the supply than it did on the healthy logs the
+# thresholds were set on: a supply line sags under the draw (the model has no supply droop), and
+# the chamber being filled then gets less air than the model says, which the balance takes for air
+# lost. Commissioning logs cannot show every stroke a rig will make; within the draws they showed,
+# the droop's share of c is in the threshold. The draw d is the supply edges' flow as a fraction of
+# the valve's full-open choked flow, at the filter's prior pressures,
+#     d = max(s, 0) f(P_p / P_s) + max(-s, 0) f(P_n / P_s)     (f: eq. 2's flow function over its choked value),
+# low-passed as the supply's own pressure follows it (a line into a volume: first order),
+#     w_k = w_{k-1} + (1 - exp(-(t_k - t_{k-1}) / DRAW_TAU_S)) (d_k - w_{k-1}),
+# and a sample is tested while w_k <= DRAW_MARGIN x the healthy logs' largest w (Calibration.
+# balance_draw_max; the margin also keeps the healthy logs' own largest draw clear of the edge). A
+# leak loses air whatever the valve does, and in closed loop the controller refills it with a draw
+# of a few % of the valve's.
+DRAW_MARGIN = 1.1
+DRAW_TAU_S = 0.3  # the supply's recovery after a draw (the foreign rigs' supply volumes refill in 0.05-0.3 s)
+G_PS, G_B, G_W, G_T, G_MAX, G_PEAK = range(6)  # the gate's array (new_gate)
+
+
+def new_gate(p_supply: float, b: float, draw_max: float = math.inf) -> np.ndarray:
+    """The draw gate's state for a rig's supply (Pa abs), valve critical ratio b and largest healthy
+    draw: the supply, b, the low-passed draw w and its time, draw_max, and the largest w seen."""
+    return np.array([p_supply, b, 0.0, -np.inf, draw_max, 0.0])
+
+
 @njit(cache=True)
-def balance_into(x, src, t, t0, out, col):
+def balance_into(x, src, t, t0, u, zs, gate, out, col):
     """out[:, col] = z of the sum of x's residual columns src[0] and src[1] (n, m), at the times t
-    of a filter run started at t0: NaN where either residual is, and in the run's first SETTLE_S."""
+    of a filter run started at t0, with the openings u (n,) and the filter's prior states zs (n, >= 2):
+    NaN where either residual is, in the run's first SETTLE_S, and while the low-passed draw is
+    above the gate's draw_max (gate: new_gate's array, carried from push to push)."""
+    ps, b = gate[G_PS], gate[G_B]
+    ch = flow_fn(b, b)[0]  # the choked value
     for i in range(x.shape[0]):
+        s = u[i]
+        d = 0.0
+        if np.isfinite(s):
+            if s > 0.0:
+                d = s * flow_fn(min(max(zs[i, 0] / ps, 0.0), 1.0), b)[0] / ch
+            elif s < 0.0:
+                d = -s * flow_fn(min(max(zs[i, 1] / ps, 0.0), 1.0), b)[0] / ch
+        if t[i] > gate[G_T]:
+            gate[G_W] += (1.0 - math.exp(-(t[i] - gate[G_T]) / DRAW_TAU_S)) * (d - gate[G_W])
+            gate[G_T] = t[i]
         c = (x[i, src[0]] + x[i, src[1]]) / _ROOT2
         if not (t[i] - t0 >= SETTLE_S) or not np.isfinite(c):
+            out[i, col] = np.nan
+            continue
+        gate[G_PEAK] = max(gate[G_PEAK], gate[G_W])
+        if gate[G_W] > gate[G_MAX]:
             out[i, col] = np.nan
         else:
             out[i, col] = C_SCALE * min(max(c, -X_CLIP), X_CLIP)
 
 
-def balance_column(x: np.ndarray, src, t: np.ndarray, t0: float) -> np.ndarray:
+def balance_column(x: np.ndarray, src, t: np.ndarray, t0: float, u: np.ndarray, zs: np.ndarray,
+                   gate: np.ndarray) -> np.ndarray:
     """The z column (n,) of the sum of x's residual columns ``src`` (pressure_p, pressure_n), at the
-    times t of a filter run started at t0."""
+    times t of a filter run started at t0, with the openings u and prior states zs (balance_into)."""
     out = np.empty((x.shape[0], 1))
     balance_into(np.ascontiguousarray(x, dtype=np.float64), np.asarray(src, dtype=np.int64),
-                 np.ascontiguousarray(t, dtype=np.float64), float(t0), out, 0)
+                 np.ascontiguousarray(t, dtype=np.float64), float(t0), np.ascontiguousarray(u, dtype=np.float64),
+                 np.ascontiguousarray(zs, dtype=np.float64), gate, out, 0)
     return out[:, 0]
+
+
+def largest_draw(x: np.ndarray, src, t: np.ndarray, u: np.ndarray, zs: np.ndarray, mask: np.ndarray,
+                 p_supply: float, b: float) -> float:
+    """The largest low-passed draw w over a healthy log's tested samples (unmasked, with both
+    residuals, after SETTLE_S); calibration sets Calibration.balance_draw_max DRAW_MARGIN x beyond it."""
+    gate = new_gate(p_supply, b)
+    xm = np.array(x, dtype=np.float64)
+    xm[mask] = np.nan  # masked samples are not tested, and do not widen the envelope
+    balance_column(xm, src, t, float(t[0]), u, zs, gate)
+    return float(gate[G_PEAK])
 
 
 def sources_in(residual_names: list[str]) -> list[int]:

@@ -26,7 +26,7 @@ from .evaluate import (DEFAULT_FALSE_ALARM_HOURS, K_MEAN, K_VAR, KINDS, ChannelN
 from .balance import NAME as BALANCE
 from .balance import SOURCES as BALANCE_SOURCES
 from .balance import TESTED as BALANCE_TESTED
-from .balance import balance_column
+from .balance import DRAW_MARGIN, balance_column, largest_draw, new_gate
 from .generator import FilterTuning
 from .kalman import KalmanResidual
 from .kinematic import NAME as KINEMATIC
@@ -289,10 +289,10 @@ def choose_model_error(model, preps, tuning: FilterTuning) -> FilterTuning:
     return best
 
 
-def _detection_view(model, gen, rnames, r, zs, u, mask, t, norms) -> np.ndarray:
+def _detection_view(model, gen, rnames, r, zs, u, mask, t, norms, draw_max: float = math.inf) -> np.ndarray:
     """One healthy log's residuals as detection sees them under ``norms``: normalised, through the
     error maps and whitened, and the pressures against the opening and the chambers' balance built
-    from them."""
+    from them (the balance's draw gate at ``draw_max``)."""
     x = np.empty_like(r)
     for j, rname in enumerate(rnames):
         n = norms[rname]
@@ -305,7 +305,8 @@ def _detection_view(model, gen, rnames, r, zs, u, mask, t, norms) -> np.ndarray:
         if name in rnames:
             x[:, rnames.index(name)] = opening_columns(x, [rnames.index(source)], u, t, t[0])[:, 0]  # one run a log
     if BALANCE in rnames:
-        x[:, rnames.index(BALANCE)] = balance_column(x, [rnames.index(s) for s in BALANCE_SOURCES], t, t[0])
+        x[:, rnames.index(BALANCE)] = balance_column(x, [rnames.index(s) for s in BALANCE_SOURCES], t, t[0], u, zs,
+                                                     new_gate(model.p_supply, model.b, draw_max))
     return x
 
 
@@ -315,7 +316,7 @@ def _folds(n_logs: int) -> list[list[int]]:
     return [list(range(i, n_logs, k)) for i in range(k)]
 
 
-def _held_out_view(model, per_log, feats, norms, maps, ar_order, fold: list[int]) -> list:
+def _held_out_view(model, per_log, feats, norms, maps, ar_order, fold: list[int], draw_max: float = math.inf) -> list:
     """The logs of ``fold`` as detection sees them through error maps fitted on the other logs
     (a channel whose map cannot be fitted without them keeps the map fitted on all)."""
     held = dict(norms)
@@ -326,7 +327,7 @@ def _held_out_view(model, per_log, feats, norms, maps, ar_order, fold: list[int]
                              [~m & np.isfinite(a) for a, _, m in rows], ar_order) if rows else None
         if emap is not None:
             held[rname] = ChannelNorm(error_map=emap)
-    return [(per_log[i][1], _detection_view(model, *per_log[i], held), per_log[i][5]) for i in fold]
+    return [(per_log[i][1], _detection_view(model, *per_log[i], held, draw_max), per_log[i][5]) for i in fold]
 
 
 def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *,
@@ -411,6 +412,12 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
                                  if rname in rnames])
         values = values[np.isfinite(values)]
         norms[rname] = ChannelNorm(mean=float(np.mean(values)), std=float(np.std(values)) or 1.0)
+    # the balance is tested within the supply draws these logs made (engine.balance)
+    draw_max = math.inf
+    if BALANCE in names:
+        draw_max = DRAW_MARGIN * max((largest_draw(r, [rnames.index(c) for c in BALANCE_SOURCES], t, u, zs, mask, diag.model.p_supply,
+                                     diag.model.b) for gen, rnames, r, zs, u, mask, t in per_log if BALANCE in rnames),
+                       default=math.inf)
     # the healthy residuals the thresholds are set on (CROSS_MIN_LOGS): held out, else in-sample
     held_out = bool(maps) and len(per_log) >= CROSS_MIN_LOGS
     if held_out:
@@ -418,9 +425,9 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         folds = _folds(len(per_log))
         for i, fold in enumerate(folds):  # the costly part: one set of maps fitted per fold
             say(f"held-out maps {i + 1} of {len(folds)}")
-            x_cal += _held_out_view(diag.model, per_log, feats, norms, maps, ar_order, fold)
+            x_cal += _held_out_view(diag.model, per_log, feats, norms, maps, ar_order, fold, draw_max)
     else:
-        x_cal = [(rnames, _detection_view(diag.model, gen, rnames, r, zs, u, mask, t, norms), mask)
+        x_cal = [(rnames, _detection_view(diag.model, gen, rnames, r, zs, u, mask, t, norms, draw_max), mask)
                  for gen, rnames, r, zs, u, mask, t in per_log]
     say("thresholds")
     hours = seconds / 3600.0
@@ -473,7 +480,8 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
                      f"{false_alarm_hours:g} h extrapolate {false_alarm_hours / hours:.0f} x beyond what was seen; "
                      f"{MIN_HOURS_WARNING * 60:.0f} min or more of healthy logs, over the profiles the rig runs, make them firmer")
     cal = Calibration(norms, base.tuning, false_alarm_hours, hours, source, kinematic=KINEMATIC in norms,
-                      end_stops=end_stops, opening=any(n in norms for n in OPENING), balance=BALANCE in norms)
+                      end_stops=end_stops, opening=any(n in norms for n in OPENING), balance=BALANCE in norms,
+                      balance_draw_max=draw_max if BALANCE in norms else math.inf)
     notes.extend(stop_notes)
     return cal, notes
 

@@ -6,6 +6,8 @@ one made from simulated healthy hours (scripts/calibrate_seed.py).
 
 from __future__ import annotations
 
+import math
+
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -31,8 +33,10 @@ class Calibration:
     end_stops: dict = field(default_factory=dict)
     # The pressure residuals against the commanded opening (engine.opening) are tested: set by `calibrate`.
     opening: bool = False
-    # The two chamber-pressure residuals summed (engine.balance) are tested: set by `calibrate`.
+    # The two chamber-pressure residuals summed (engine.balance) are tested: set by `calibrate`,
+    # with the largest supply draw of the healthy logs, beyond which it is not (inf: no limit).
     balance: bool = False
+    balance_draw_max: float = math.inf
 
     @property
     def calibrated(self) -> bool:
@@ -53,6 +57,7 @@ class Calibration:
             **({"kinematic": True} if self.kinematic else {}),
             **({"opening": True} if self.opening else {}),
             **({"balance": True} if self.balance else {}),
+            **({"balance_draw_max": self.balance_draw_max} if self.balance and math.isfinite(self.balance_draw_max) else {}),
             **({"end_stops": dict(self.end_stops)} if self.end_stops else {}),
         }
 
@@ -63,7 +68,7 @@ class Calibration:
         return cls(norms, tuning, float(d.get("false_alarm_hours", DEFAULT_FALSE_ALARM_HOURS)),
                    float(d.get("healthy_hours", 0.0)), str(d.get("source", "rig file")), bool(d.get("kinematic", False)),
                    {k: float(v) for k, v in d.get("end_stops", {}).items()}, bool(d.get("opening", False)),
-                   bool(d.get("balance", False)))
+                   bool(d.get("balance", False)), float(d.get("balance_draw_max", math.inf)))
 
 
 def _is_builtin(rig: Rig) -> bool:

@@ -63,13 +63,13 @@ C_NULL, C_HALF, C_PATM, C_STROKE, C_DT, C_HOLD, C_GAP, C_KMEAN, C_KVAR, C_WHITEN
 # each slot's (offset, length), then the dimensions D_*.
 F_SLOTS = ("const", "params", "F", "q", "r", "scale", "mean", "std", "beta", "gamma", "ar", "sd", "lo", "hi", "h",
            "mstate", "clock", "pl_max", "pl_min", "z", "P", "whist", "ht", "hu", "hY", "hzs", "hsupply", "g", "peak",
-           "times", "xout", "kconst", "kst", "kP", "kxr", "kar", "work")
+           "times", "xout", "kconst", "kst", "kP", "kxr", "kar", "bgate", "work")
 I_SLOTS = ("cols_used", "mcounts", "pl_n", "pl_low", "wcounts", "hend", "last_zero", "count", "crossout", "handled",
            "osrc", "bsrc")
 B_SLOTS = ("used", "active", "hmask", "fired", "maskout", "krm", "bwork")
 (FS_CONST, FS_PARAMS, FS_F, FS_Q, FS_R, FS_SCALE, FS_MEAN, FS_STD, FS_BETA, FS_GAMMA, FS_AR, FS_SD, FS_LO, FS_HI, FS_H,
  FS_MSTATE, FS_CLOCK, FS_PLMAX, FS_PLMIN, FS_Z, FS_P, FS_WHIST, FS_HT, FS_HU, FS_HY, FS_HZS, FS_HSUPPLY, FS_G, FS_PEAK,
- FS_TIMES, FS_XOUT, FS_KCONST, FS_KST, FS_KP, FS_KXR, FS_KAR, FS_WORK) = range(len(F_SLOTS))
+ FS_TIMES, FS_XOUT, FS_KCONST, FS_KST, FS_KP, FS_KXR, FS_KAR, FS_BGATE, FS_WORK) = range(len(F_SLOTS))
 (IS_COLSUSED, IS_MCOUNTS, IS_PLN, IS_PLLOW, IS_WCOUNTS, IS_HEND, IS_LASTZERO, IS_COUNT, IS_CROSSOUT,
  IS_HANDLED, IS_OSRC, IS_BSRC) = range(len(F_SLOTS), len(F_SLOTS) + len(I_SLOTS))
 BS_USED, BS_ACTIVE, BS_HMASK, BS_FIRED, BS_MASKOUT, BS_KRM, BS_BWORK = range(len(F_SLOTS) + len(I_SLOTS),
@@ -111,7 +111,7 @@ def frame_buffer(max_n: int, width: int) -> np.ndarray:
 def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, active, mean, std, beta, gamma, ar, sd,
                lo, hi, h, mstate, clock, mcounts, pl_n, pl_low, pl_max, pl_min, z, P, whist, wcounts, ht, hu, hY, hmask, hzs,
                hsupply, hend, g, last_zero, fired, peak, times, count, xout, maskout, crossout, kconst, kst, kP, kxr, kar,
-               krm, osrc, bsrc, work, bwork, judge):
+               krm, osrc, bsrc, bgate, work, bwork, judge):
     """One armed push of samples t (n,) with readings R[:, cols[c]] (SI) for each of INPUTS;
     with ``judge`` False, a latched monitor's (the filter, mask and ring buffer go on, the
     CUSUMs are not run: Monitor._evaluate does nothing when latched).
@@ -217,7 +217,7 @@ def armed_step(t, R, cols, const, used, cols_used, params, F, q, r, scale, activ
     if osrc.shape[0] > 0:  # ResidualStage.finish's columns against the opening, after those
         opening_into(xk, osrc, u, t, clock[0], xk, m_kin)  # clock[0]: the filter run's start
     if bsrc.shape[0] > 0:  # and the chambers' balance, last
-        balance_into(xk, bsrc, t, clock[0], xk, m - 1)
+        balance_into(xk, bsrc, t, clock[0], u, zs, bgate, xk, m - 1)
     if m > cols_used.shape[0]:
         x = xk
     # History.append
@@ -279,7 +279,7 @@ def _monitor_step(t, R, cols, Fb, Ib, Bb, row, judge):
         _slot(Ib, row, IS_COUNT), _slot(Fb, row, FS_XOUT).reshape((maxn, mk)), _slot(Bb, row, BS_MASKOUT),
         _slot(Ib, row, IS_CROSSOUT).reshape((mk, 3, 2)), _slot(Fb, row, FS_KCONST), _slot(Fb, row, FS_KST),
         _slot(Fb, row, FS_KP).reshape((3, 3)), _slot(Fb, row, FS_KXR), _slot(Fb, row, FS_KAR), _slot(Bb, row, BS_KRM),
-        _slot(Ib, row, IS_OSRC), _slot(Ib, row, IS_BSRC), _slot(Fb, row, FS_WORK), _slot(Bb, row, BS_BWORK), judge)
+        _slot(Ib, row, IS_OSRC), _slot(Ib, row, IS_BSRC), _slot(Fb, row, FS_BGATE), _slot(Fb, row, FS_WORK), _slot(Bb, row, BS_BWORK), judge)
     if code != NOT_HANDLED:
         _slot(Ib, row, IS_HANDLED)[0] += 1
     return code
@@ -351,7 +351,7 @@ class FastPath:
                   "ht": (hist, "t"), "hu": (hist, "u"), "hY": (hist, "Y"), "hzs": (hist, "zs"),
                   "hsupply": (hist, "supply") if hist.supply is not None else np.empty(0), "g": (cus, "g"),
                   "peak": (mon, "_peak"), "times": (mon, "_times"), "xout": np.zeros((self.max_n, m)),
-                  "kconst": kconst, **kstate, "work": np.zeros(work[0])}
+                  "kconst": kconst, **kstate, "bgate": (stage, "balance_gate"), "work": np.zeros(work[0])}
         self.i = {"cols_used": np.flatnonzero(gen.used), "mcounts": (msk, "_counts"), "pl_n": (pl, "_n"),
                   "pl_low": (pl, "_low"), "wcounts": (wh, "counts"), "hend": (hist, "_end"),
                   "last_zero": (cus, "last_zero"), "count": (mon, "_count"), "crossout": np.zeros((m, 3, 2), np.int64),

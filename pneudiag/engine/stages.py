@@ -296,6 +296,7 @@ class ResidualStage:
         # engine.balance: the two chamber-pressure residuals summed (the leaks), where the calibration
         # has it and both pressures are logged; after the opening's columns
         self.balance_src = np.zeros(0, dtype=np.int64)
+        self.balance_gate = np.zeros(4)  # its draw gate (balance.new_gate), carried from push to push
         if diagnoser.calibration.balance:
             from . import balance
 
@@ -303,6 +304,8 @@ class ResidualStage:
             if src:
                 self.balance_src = np.array(src, dtype=np.int64)
                 self.names = self.names + [balance.NAME]
+                self.balance_gate = balance.new_gate(diagnoser.model.p_supply, diagnoser.model.b,
+                                                     diagnoser.calibration.balance_draw_max)
         self._z: np.ndarray | None = None
         self._P: np.ndarray | None = None
 
@@ -381,7 +384,8 @@ class ResidualStage:
         if len(self.balance_src):
             from .balance import balance_column
 
-            x = np.column_stack([x, balance_column(x, self.balance_src, block.t, self.t0)])
+            x = np.column_stack([x, balance_column(x, self.balance_src, block.t, self.t0, block.u_open, zs,
+                                                   self.balance_gate)])
         return x, zs, innov, svar
 
 
