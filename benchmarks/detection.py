@@ -418,7 +418,7 @@ def main() -> None:
                     "(engine.opening; default: engine.calibrate.OPENING_DEFAULT, on)")
     ap.add_argument("--balance", action=argparse.BooleanOptionalAction, default=None,
                     help="calibrate the test of the chambers' balance, or not (engine.balance; default: "
-                    "engine.calibrate.BALANCE_DEFAULT, off)")
+                    "engine.calibrate.BALANCE_DEFAULT, on)")
     ap.add_argument("--from-json", type=Path, help="re-render DIR/detection.md from a saved detection.json")
     args = ap.parse_args()
     from pneudiag.engine import evaluate

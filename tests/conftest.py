@@ -39,7 +39,7 @@ def foreign_f2():
     """An independent plant (benchmarks/foreign, rig f2: 20 mm bore), commissioned as the detection
     suite does it: nameplate, `identify` and calibration on 3 min of healthy logs of mixed profiles.
     Returns the plant, the fitted rig (the default calibration: the test against the opening on,
-    the chambers' balance off), and the training logs (name, actuator log, null) to calibrate
+    the chambers' balance on), and the training logs (name, actuator log, null) to calibrate
     variants on."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from detection_foreign import HEALTHY_ORDER, TRAIN_LOG_S, fit_foreign
@@ -47,7 +47,7 @@ def foreign_f2():
 
     plant = benchmark_rigs((2,))["f2"]
     fitted, info = fit_foreign(plant, 3.0)
-    assert info["fit"] == "ok" and fitted.calibration.get("opening") and not fitted.calibration.get("balance")
+    assert info["fit"] == "ok" and fitted.calibration.get("opening") and fitted.calibration.get("balance")
     logs = [(f"train{i}", simulate_log(plant, LogSpec(HEALTHY_ORDER[i % 4], TRAIN_LOG_S, seed=50_000 + i))[0].actuator(),
              plant.nameplate.null_V) for i in range(info["train_logs"])]
     return plant, fitted, logs

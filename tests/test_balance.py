@@ -14,6 +14,7 @@ from pneudiag.engine import balance
 from pneudiag.engine.calibrate import OPENING_FLOOR, calibrate
 from pneudiag.engine.calibration import Calibration
 from pneudiag.engine.evaluate import CLIP, K_MEAN
+from pneudiag.engine.monitor import Monitor
 from pneudiag.engine.pipeline import Diagnoser
 from pneudiag.engine.rules import load_rules
 from pneudiag.model.params import Rig
@@ -76,6 +77,11 @@ def test_not_tested_while_the_valve_draws_more_than_the_healthy_logs_did():
     off = i0 + 99 + int(np.ceil(balance.DRAW_TAU_S * math.log(w_end / limit) / dt))
     assert np.isnan(z[:3000]).all() and np.isfinite(z[3001:on - 1]).all()  # the first SETTLE_S, then tested
     assert np.isnan(z[on + 1:off - 1]).all() and np.isfinite(z[off + 1:]).all()
+    # counted for the report: past SETTLE_S, and of them those the gate left out
+    assert gate[balance.G_N] == 3000 and gate[balance.G_OUT] == np.isnan(z[3000:]).sum() > 0
+    assert balance.gated_note(gate) is None  # a short stroke: under GATED_NOTE of the log
+    gate[balance.G_OUT] = 0.5 * gate[balance.G_N]
+    assert "left out on 50 % of the samples" in balance.gated_note(gate) and f"{100 * limit:.0f} %" in balance.gated_note(gate)
     # carried from push to push: the same column in two pieces
     g2 = balance.new_gate(PS, 0.3, limit)
     two = np.concatenate([column(x[:i0 + 50], [0, 1], t[:i0 + 50], 10.0, u[:i0 + 50], zs[:i0 + 50], g2),
@@ -110,8 +116,8 @@ def calibrated():
     for i, seed in enumerate((41, 42)):
         log, _ = simulate(PLANT, SimConfig(profile=("track", "square")[i], duration_s=20.0, seed=seed, frequency_hz=0.4))
         logs.append((f"h{seed}", log.actuator(), None))
-    with_balance, _ = calibrate(logs, RIG, balance=True)  # `fit --balance-test`
-    without, _ = calibrate(logs, RIG)  # off by default (engine.calibrate.BALANCE_DEFAULT)
+    with_balance, _ = calibrate(logs, RIG)  # on by default (engine.calibrate.BALANCE_DEFAULT)
+    without, _ = calibrate(logs, RIG, balance=False)  # `fit --no-balance-test`
     return logs, with_balance, without
 
 
@@ -133,6 +139,26 @@ def test_calibration_learns_its_mean_thresholds_and_leaves_its_variance_untested
     assert all(np.isfinite(tr.residuals[balance.NAME][tr.time_s - tr.time_s[0] >= balance.SETTLE_S]).all() for tr in traces)
     # air gained (up) and the variance are not tested, and not shown
     assert not {f"{balance.NAME}:up", f"{balance.NAME}:var"} & set(res.traces.statistics)
+
+
+def test_a_log_of_wider_strokes_than_the_healthy_logs_says_the_balance_was_left_out():
+    """Calibrated on open-loop squares of 0.6 V (12 % of the valve's half range), the balance is not
+    tested on the strokes of a 3.0 V square, which draw more from the supply, and the report says so."""
+    logs = [(f"sq{seed}", simulate(PLANT, SimConfig(profile="square", duration_s=20.0, seed=seed, frequency_hz=0.4))[0].actuator(),
+             None) for seed in (41, 42)]
+    cal, notes = calibrate(logs, RIG)
+    assert any(n.startswith("the chambers' balance (the leak test) is tested while the valve draws up to") for n in notes)
+    diag = Diagnoser(replace(RIG, calibration=cal.to_dict()), load_rules(), keep_traces=False)
+    mon = Monitor(diag, "a", logs[0][1].channels, file="wide")
+    act = simulate(PLANT, SimConfig(profile="square", duration_s=20.0, seed=43, frequency_hz=0.4, amplitude_v=3.0))[0].actuator()
+    mon.push(act.time_s, act.signals)
+    res = mon.close()
+    gate = mon.stage.balance_gate
+    assert gate[balance.G_PEAK] > cal.balance_draw_max and gate[balance.G_OUT] > balance.GATED_NOTE * gate[balance.G_N]
+    assert any(n.startswith("the chambers' balance (the leak test) was left out on") for n in res.notes), res.notes
+    again = Monitor(diag, "a", logs[0][1].channels, file="h")
+    again.push(logs[1][1].time_s, logs[1][1].signals)
+    assert again.stage.balance_gate[balance.G_OUT] == 0 and not any("balance" in n for n in again.close().notes)
 
 
 def test_it_round_trips_through_the_rig_file_and_an_older_calibration_runs_as_before(calibrated):
@@ -168,26 +194,27 @@ def _analyse(rig_model, log):
 
 @pytest.fixture(scope="module")
 def leak_f2(foreign_f2):
-    """conftest's f2 calibrated with `fit --balance-test`, and the quick suite's f2 closed-loop
-    sine-tracking log with a nominal chamber-n leak (5 % of the valve's full opening) from 8 s."""
+    """conftest's f2 (the balance on, the default) and calibrated with `fit --no-balance-test`, and
+    the quick suite's f2 closed-loop sine-tracking log with a nominal chamber-n leak (5 % of the
+    valve's full opening) from 8 s."""
     from foreign import Fault, LogSpec, nominal_faults, simulate_log
 
     plant, fitted, logs = foreign_f2
     size = next(s for c, comp, k, s in nominal_faults(plant) if (c, comp, k) == ("leakage", "chamber_n", "external"))
     log, _ = simulate_log(plant, LogSpec("track-sine", 20.0, 100_364, (Fault("leakage", "chamber_n", "external", 8.0, size),)))
-    return fitted, commissioned(fitted, logs, balance=True), log
+    return commissioned(fitted, logs, balance=False), fitted, log
 
 
 def test_a_chamber_leak_the_other_tests_miss_is_found_by_the_balance(leak_f2):
-    """Missed by the default calibration, which leaves the balance out (BENCHMARKS.md, "The
-    chambers' balance"); with it, found within a second of the onset and named."""
-    fitted, with_balance, log = leak_f2
+    """Missed without the balance (BENCHMARKS.md, "The chambers' balance"); with it, found within a
+    second of the onset and named."""
+    without, with_balance, log = leak_f2
     res = _analyse(with_balance, log)
     assert res.status == "faulty"
     f = res.faults[0]
     assert (f.cls, f.component, f.kind) == ("leakage", "chamber_n", "external")
     assert 8.0 <= f.detected_s <= 9.0 and f.evidence[0].startswith(f"{balance.NAME} (down)"), (f.detected_s, f.evidence)
-    assert _analyse(fitted, log).status == "healthy"
+    assert _analyse(without, log).status == "healthy"
 
 
 def test_a_fault_whose_fitted_size_is_not_told_from_zero_does_not_explain_the_alarm(leak_f2, monkeypatch):

@@ -211,9 +211,9 @@ def test_calibration_on_healthy_logs_gives_unit_scales_and_thresholds():
         logs.append((f"h{seed}", log.actuator(), None))
     cal, notes = calibrate(logs, rig)
     assert set(cal.norms) == {"kalman.position", "kalman.pressure_p", "kalman.pressure_n", "kalman.acceleration",
-                              "kinematic.position", "opening.pressure_p", "opening.pressure_n"}
+                              "kinematic.position", "opening.pressure_p", "opening.pressure_n", "balance.chambers"}
     assert cal.kinematic  # position and acceleration are logged
-    assert cal.opening  # on unless asked not to (engine.calibrate.OPENING_DEFAULT)
+    assert cal.opening and cal.balance  # on unless asked not to (engine.calibrate.OPENING_DEFAULT, BALANCE_DEFAULT)
     for name, n in cal.norms.items():
         assert 0.1 < n.std < 3.0 and abs(n.mean) < 0.5, (name, n)
         assert n.h_up >= 8.0 and n.h_var >= 8.0

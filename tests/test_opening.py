@@ -125,9 +125,9 @@ def test_an_older_calibration_without_them_runs_as_before(calibrated):
 
 @pytest.fixture(scope="module")
 def opening_f2(foreign_f2):
-    """conftest's f2 and `fit --no-opening-test`: the residuals' own tests alone."""
+    """conftest's f2 and `fit --no-opening-test --no-balance-test`: the residuals' own tests alone."""
     plant, fitted, logs = foreign_f2
-    without = commissioned(fitted, logs, opening=False)
+    without = commissioned(fitted, logs, opening=False, balance=False)
     assert not without.calibration.get("opening") and not without.calibration.get("balance")
     return plant, fitted, without
 

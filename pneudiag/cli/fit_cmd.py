@@ -299,8 +299,9 @@ def fit_command(
         None, "--balance-test/--no-balance-test",
         help="Test the sum of the two chamber-pressure residuals, the air the cylinder loses or gains: finds "
         "leaks the plain residual tests miss, since the valve's and the air's model error moves the two chambers "
-        "the opposite way. Default: off, since a supply that droops under flow (which the model leaves out) can hold "
-        "the sum at a leak's size on strokes wider than the healthy logs' (BENCHMARKS.md, 'The chambers' balance')."),
+        "the opposite way. Tested only within the supply draws of the healthy logs: a supply that droops under "
+        "flow (which the model leaves out) holds the sum at a leak's size on wider strokes. Default: on; "
+        "--no-balance-test leaves it out (BENCHMARKS.md, 'The chambers' balance within the healthy logs' draws')."),
     fmt: str = typer.Option("text", "--format", help="text or json."),
     sensitivity: bool = typer.Option(False, "--sensitivity",
                                      help="Then measure the smallest sensor faults (bias, drift, gain, noise of each "

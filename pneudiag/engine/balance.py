@@ -90,13 +90,15 @@ _ROOT2 = math.sqrt(2.0)
 # of a few % of the valve's.
 DRAW_MARGIN = 1.1
 DRAW_TAU_S = 0.3  # the supply's recovery after a draw (the foreign rigs' supply volumes refill in 0.05-0.3 s)
-G_PS, G_B, G_W, G_T, G_MAX, G_PEAK = range(6)  # the gate's array (new_gate)
+G_PS, G_B, G_W, G_T, G_MAX, G_PEAK, G_N, G_OUT = range(8)  # the gate's array (new_gate)
+GATED_NOTE = 0.2  # a report says so when the gate left out more than this share of the balance's samples
 
 
 def new_gate(p_supply: float, b: float, draw_max: float = math.inf) -> np.ndarray:
     """The draw gate's state for a rig's supply (Pa abs), valve critical ratio b and largest healthy
-    draw: the supply, b, the low-passed draw w and its time, draw_max, and the largest w seen."""
-    return np.array([p_supply, b, 0.0, -np.inf, draw_max, 0.0])
+    draw: the supply, b, the low-passed draw w and its time, draw_max, the largest w seen, and the
+    samples past SETTLE_S with both residuals and those of them the gate left out."""
+    return np.array([p_supply, b, 0.0, -np.inf, draw_max, 0.0, 0.0, 0.0])
 
 
 @njit(cache=True)
@@ -123,7 +125,9 @@ def balance_into(x, src, t, t0, u, zs, gate, out, col):
             out[i, col] = np.nan
             continue
         gate[G_PEAK] = max(gate[G_PEAK], gate[G_W])
+        gate[G_N] += 1.0
         if gate[G_W] > gate[G_MAX]:
+            gate[G_OUT] += 1.0
             out[i, col] = np.nan
         else:
             out[i, col] = C_SCALE * min(max(c, -X_CLIP), X_CLIP)
@@ -149,6 +153,16 @@ def largest_draw(x: np.ndarray, src, t: np.ndarray, u: np.ndarray, zs: np.ndarra
     xm[mask] = np.nan  # masked samples are not tested, and do not widen the envelope
     balance_column(xm, src, t, float(t[0]), u, zs, gate)
     return float(gate[G_PEAK])
+
+
+def gated_note(gate: np.ndarray) -> str | None:
+    """The report's note when the draw gate left out more than GATED_NOTE of the balance's samples."""
+    if gate.shape[0] <= G_OUT or gate[G_N] <= 0 or gate[G_OUT] <= GATED_NOTE * gate[G_N]:
+        return None
+    return (f"the chambers' balance (the leak test) was left out on {100 * gate[G_OUT] / gate[G_N]:.0f} % of the "
+            f"samples: the valve drew more air from the supply than on the healthy logs the rig was calibrated on (up to "
+            f"{100 * gate[G_MAX]:.0f} % of its full-open flow), where the supply's droop would read as a leak; healthy "
+            "logs of such strokes in `pneudiag fit` extend it")
 
 
 def sources_in(residual_names: list[str]) -> list[int]:

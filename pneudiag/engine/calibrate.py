@@ -55,13 +55,12 @@ OPENING_FLOOR = 3.0
 # against the opening on by default").
 OPENING_DEFAULT = True
 # The chambers' balance (engine.balance), for the leaks: a slow statistic like the opening's, with
-# the same exponential tail and floor (SLOW, below). Off unless asked for (calibrate's ``balance``,
-# `fit --balance-test`, benchmarks/detection.py --balance): it finds 3 more of the quick foreign
-# suite's 120 nominal faults, but the model has no supply droop, and on foreign rig f5's 10 min
-# open-loop square log of the second set (wider strokes than its training square) the droop holds
-# the sum of the pressure residuals at -0.14 sigma, a nominal leak's size, and the test crossed its
-# threshold 12.8 x (BENCHMARKS.md, "The chambers' balance").
-BALANCE_DEFAULT = False
+# the same exponential tail and floor (SLOW, below), tested within the supply draws of the healthy
+# logs (its draw gate). On by default (`fit --no-balance-test` leaves it out): it finds 3 more of the
+# quick foreign suite's 120 nominal faults with no false alarm there or on the long logs of both
+# sets; without the gate a supply's droop on strokes wider than the training's crossed its threshold
+# 12.8 x on one long log (BENCHMARKS.md, "The chambers' balance within the healthy logs' draws").
+BALANCE_DEFAULT = True
 # Thresholds are set on held-out residuals: with CROSS_MIN_LOGS healthy logs or more, each log is seen
 # through maps fitted on the others (at most CROSS_FOLDS fits, logs grouped round-robin), as a fresh
 # log of another profile will be seen. A map fitted on a log explains that log's model error better
@@ -482,6 +481,11 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     cal = Calibration(norms, base.tuning, false_alarm_hours, hours, source, kinematic=KINEMATIC in norms,
                       end_stops=end_stops, opening=any(n in norms for n in OPENING), balance=BALANCE in norms,
                       balance_draw_max=draw_max if BALANCE in norms else math.inf)
+    if BALANCE in norms and math.isfinite(draw_max):
+        notes.append(f"the chambers' balance (the leak test) is tested while the valve draws up to {100 * draw_max:.0f} % of "
+                     f"its full-open flow from the supply, {DRAW_MARGIN:g} x the largest draw of these logs: a supply droops "
+                     "on wider strokes, which the model leaves out; healthy logs of the widest strokes the rig makes "
+                     "extend it")
     notes.extend(stop_notes)
     return cal, notes
 

@@ -519,6 +519,11 @@ class Monitor:
                              "the model-error map is held at its edge; calibrating on healthy logs of this kind of run "
                              "(`pneudiag fit`) makes the verdict firmer")
         res.notes += self.notes
+        if self.started and len(self.stage.balance_src):
+            from .balance import gated_note
+
+            if note := gated_note(self.stage.balance_gate):
+                res.notes.append(note)
         if self.started and (n_osc := self.masker.counts.get("loop oscillation", 0)):
             res.notes.append(f"the control loop oscillated for {n_osc * self.dt:.1f} s in all: the valve banged from one limit "
                              "to the other several times a second (a limit cycle); those samples were not judged. A loop "
