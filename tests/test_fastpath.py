@@ -12,6 +12,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from pneudiag.engine import balance
+
 from pneudiag.engine.calibrate import calibrate
 from pneudiag.engine.fastpath import INPUTS
 from pneudiag.engine.monitor import Monitor
@@ -77,7 +79,8 @@ def _run(diagnoser, log, sizes, fast):
              "plaus_n": m.plaus.n, "plaus_max": m.plaus.max, "plaus_min": m.plaus.min,
              "judged": (m.stage.whitener.n_judged, m.stage.whitener.n_outside),
              "n": m.n, "hist_end": m.hist.end, "out_of_order": m.out_of_order, "gaps": m.n_gaps,
-             "kinematic": None if m.stage.kin is None else (m.stage.kin.st.tolist(), m.stage.kin.P.tolist())}
+             "kinematic": None if m.stage.kin is None else (m.stage.kin.st.tolist(), m.stage.kin.P.tolist()),
+             "balance_gate": m.stage.balance_gate.tolist()}
     return events + m.closing_events, res.to_json(), state, handled / pushes
 
 
@@ -158,18 +161,21 @@ def test_absent_channels_read_nan_alike(diagnoser):
     assert [e["event"] for e in events] == ["detection", "mismatch"] and res["status"] == "error"
 
 
-@pytest.fixture(scope="module", params=[False, True], ids=["default", "balance"])
+@pytest.fixture(scope="module", params=[False, True, "gated"], ids=["no-balance", "balance", "balance-gated"])
 def mapped(request):
     """A calibration with the model-error map, fitted on healthy logs of a plant whose valve is not the model's;
-    and the same with the chambers' balance (engine.balance, `fit --balance-test`), the step's last column."""
+    the same with the chambers' balance (engine.balance, on by default), the step's last column; and with its
+    draw gate at 5 % of the valve's flow, so that the strokes of the logs compared are left out of it."""
     logs = []
     for i, seed in enumerate((31, 32)):
         log, _ = simulate(PLANT, SimConfig(profile=("track", "square")[i], duration_s=20.0, seed=seed, frequency_hz=0.4))
         logs.append((f"h{seed}", log.actuator(), None))
-    cal, _ = calibrate(logs, RIG, opening=True, balance=request.param)
+    cal, _ = calibrate(logs, RIG, opening=True, balance=bool(request.param))
     assert any(cal.norm(n).error_map is not None for n in ("kalman.pressure_p", "kalman.pressure_n"))
     assert cal.opening  # and the pressures against the opening (engine.opening), which the step computes too
-    assert cal.balance == request.param
+    assert cal.balance == bool(request.param)
+    if request.param == "gated":
+        cal = replace(cal, balance_draw_max=0.05)
     return Diagnoser(replace(RIG, calibration=cal.to_dict()), load_rules(), keep_traces=False)
 
 
@@ -177,6 +183,9 @@ def test_the_model_error_map_path_whitens_alike(mapped):
     log = _holes(_log(PLANT, ("leakage/chamber_n/external:0.085mm^2@8",), duration=14.0, seed=90001, frequency_hz=0.4))
     events, res, state = _same(mapped, log)
     assert state["judged"][0] > 0  # the map's pass ran and counted the judged samples
+    gate = state["balance_gate"]
+    if len(gate) > balance.G_OUT:  # the balance's gate went on alike; at 5 % it left most of the log out
+        assert gate[balance.G_N] > 0 and (gate[balance.G_MAX] > 0.1 or gate[balance.G_OUT] > 0.5 * gate[balance.G_N])
     alarms = [e for e in events if e["event"] == "alarm"]
     assert alarms and alarms[0]["class"] == "leakage" and 8.0 <= alarms[0]["t"] <= 9.0, alarms
 
