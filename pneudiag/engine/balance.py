@@ -156,7 +156,8 @@ def largest_draw(x: np.ndarray, src, t: np.ndarray, u: np.ndarray, zs: np.ndarra
 
 
 def gated_note(gate: np.ndarray) -> str | None:
-    """The report's note when the draw gate left out more than GATED_NOTE of the balance's samples."""
+    """The report's note when the draw gate left out more than GATED_NOTE of the balance's samples
+    (none for a stage without the balance, whose gate is empty)."""
     if gate.shape[0] <= G_OUT or gate[G_N] <= 0 or gate[G_OUT] <= GATED_NOTE * gate[G_N]:
         return None
     return (f"the chambers' balance (the leak test) was left out on {100 * gate[G_OUT] / gate[G_N]:.0f} % of the "

@@ -296,7 +296,7 @@ class ResidualStage:
         # engine.balance: the two chamber-pressure residuals summed (the leaks), where the calibration
         # has it and both pressures are logged; after the opening's columns
         self.balance_src = np.zeros(0, dtype=np.int64)
-        self.balance_gate = np.zeros(4)  # its draw gate (balance.new_gate), carried from push to push
+        self.balance_gate = np.zeros(0)  # its draw gate (balance.new_gate, set below), carried from push to push
         if diagnoser.calibration.balance:
             from . import balance
 
