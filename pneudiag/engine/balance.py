@@ -67,9 +67,12 @@ from .opening import SETTLE_S
 SOURCES = ("kalman.pressure_p", "kalman.pressure_n")
 NAME = "balance.chambers"
 TESTED = ("down",)  # the air lost; calibration leaves the other statistics' thresholds infinite
-# The CUSUM's reference in units of c: a shift of c beyond K_SHIFT accumulates. 0.1: nominal external
-# leaks hold c at -0.1 to -0.4, the healthy 5 min logs' one-second means of c stay above -0.19 (see above).
-K_SHIFT = 0.1
+# The CUSUM's reference in units of c: a shift of c beyond K_SHIFT accumulates. Nominal external leaks
+# hold c at -0.1 to -0.4, the healthy 5 min logs' one-second means of c stay above -0.19 (see above).
+# 0.07 rather than 0.1: a leak that holds c at only -0.05 to -0.1 (f2 track-sine's and f3 track's chamber-p
+# leaks) then accumulates, and the foreign suite, both long-log sets and the own-model suite kept their zero
+# false alarms (BENCHMARKS.md, "The chambers' balance within the healthy logs' draws").
+K_SHIFT = 0.07
 C_SCALE = K_MEAN / K_SHIFT
 X_CLIP = CLIP / C_SCALE  # one sample adds at most evaluate.CLIP, as any other residual
 _ROOT2 = math.sqrt(2.0)
