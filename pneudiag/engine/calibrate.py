@@ -28,6 +28,7 @@ from .balance import SOURCES as BALANCE_SOURCES
 from .balance import TESTED as BALANCE_TESTED
 from .balance import DRAW_MARGIN, balance_column, largest_draw, new_gate
 from .generator import FilterTuning
+from .isolation_baseline import healthy_rates
 from .kalman import KalmanResidual
 from .kinematic import NAME as KINEMATIC
 from .modelerror import DEFAULT_ORDER, ErrorMap, Whitener, fit_error_map
@@ -334,7 +335,8 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
               source: str = "pneudiag fit", progress: Callable[[str], None] | None = None,
               error_map: bool = True, ar_order: int = DEFAULT_ORDER,
               max_tail_shape: float | None = None, model_error: bool = True,
-              opening: bool | None = None, balance: bool | None = None) -> tuple[Calibration, list[str]]:
+              opening: bool | None = None, balance: bool | None = None,
+              isolation_baseline: bool = True) -> tuple[Calibration, list[str]]:
     """A calibration from healthy ``logs`` (name, actuator log, valve null or None), and notes.
 
     ``model_error``: choose the detection filter's relative flow and force errors on these logs
@@ -342,7 +344,8 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
 
     ``opening``: test the pressure residuals against the commanded opening too (engine.opening);
     None: OPENING_DEFAULT (on: the note there says why). ``balance``: test the sum of the two
-    pressure residuals (engine.balance); None: BALANCE_DEFAULT.
+    pressure residuals (engine.balance); None: BALANCE_DEFAULT. ``isolation_baseline``: learn what each
+    isolation candidate gains on these logs, which isolation then does not count (engine.isolation_baseline).
 
     ``error_map``: learn each residual's systematic model error, scale and colour on these logs
     and take them out before the CUSUMs (engine.modelerror); ``ar_order`` is the whitening
@@ -478,9 +481,17 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
         notes.append(f"only {hours * 60:.0f} min of healthy operation: thresholds for one false alarm per "
                      f"{false_alarm_hours:g} h extrapolate {false_alarm_hours / hours:.0f} x beyond what was seen; "
                      f"{MIN_HOURS_WARNING * 60:.0f} min or more of healthy logs, over the profiles the rig runs, make them firmer")
+    rates = {}
+    if isolation_baseline:
+        rates = healthy_rates(diag, [(name, prep, gen, zs) for (name, _, _), prep, (gen, _, _, zs, *_)
+                                     in zip(logs, preps, per_log)], say)
     cal = Calibration(norms, base.tuning, false_alarm_hours, hours, source, kinematic=KINEMATIC in norms,
                       end_stops=end_stops, opening=any(n in norms for n in OPENING), balance=BALANCE in norms,
-                      balance_draw_max=draw_max if BALANCE in norms else math.inf)
+                      balance_draw_max=draw_max if BALANCE in norms else math.inf, isolation_baseline=rates)
+    if rates:
+        top = max(rates, key=rates.get)
+        notes.append(f"isolation: what each candidate fault gains on these healthy logs (model error it soaks up) is "
+                     f"not counted after an alarm; the most, {top}, {rates[top]:.3g} per sample")
     if BALANCE in norms and math.isfinite(draw_max):
         notes.append(f"the chambers' balance (the leak test) is tested while the valve draws up to {100 * draw_max:.0f} % of "
                      f"its full-open flow from the supply, {DRAW_MARGIN:g} x the largest draw of these logs: a supply droops "

@@ -37,6 +37,9 @@ class Calibration:
     # with the largest supply draw of the healthy logs, beyond which it is not (inf: no limit).
     balance: bool = False
     balance_draw_max: float = math.inf
+    # What each isolation candidate (by rule id) gains per post-onset sample on the healthy logs: the
+    # model error it soaks up, which isolation does not count (engine.isolation_baseline).
+    isolation_baseline: dict[str, float] = field(default_factory=dict)
 
     @property
     def calibrated(self) -> bool:
@@ -59,6 +62,7 @@ class Calibration:
             **({"balance": True} if self.balance else {}),
             **({"balance_draw_max": self.balance_draw_max} if self.balance and math.isfinite(self.balance_draw_max) else {}),
             **({"end_stops": dict(self.end_stops)} if self.end_stops else {}),
+            **({"isolation_baseline": dict(self.isolation_baseline)} if self.isolation_baseline else {}),
         }
 
     @classmethod
@@ -68,7 +72,8 @@ class Calibration:
         return cls(norms, tuning, float(d.get("false_alarm_hours", DEFAULT_FALSE_ALARM_HOURS)),
                    float(d.get("healthy_hours", 0.0)), str(d.get("source", "rig file")), bool(d.get("kinematic", False)),
                    {k: float(v) for k, v in d.get("end_stops", {}).items()}, bool(d.get("opening", False)),
-                   bool(d.get("balance", False)), float(d.get("balance_draw_max", math.inf)))
+                   bool(d.get("balance", False)), float(d.get("balance_draw_max", math.inf)),
+                   {k: float(v) for k, v in d.get("isolation_baseline", {}).items()})
 
 
 def _is_builtin(rig: Rig) -> bool:

@@ -21,6 +21,7 @@ from .calibration import Calibration, calibration_for
 from .evaluate import KINDS
 from .generator import Block
 from .isolate import ESTIMATORS, describe_size, fit_candidate, rank, window_for
+from .isolation_baseline import discount
 from .bank import QUIET, RATIO, SEPARATION, ObserverBank, quiet_one
 from .kalman import KalmanResidual
 from .kinematic import NAME as KINEMATIC
@@ -267,6 +268,7 @@ class Diagnoser:
                     continue
                 fit = fit_candidate(self.model, w, rule, self.rules, gen.used, self.isolation_tuning)
                 if fit is not None:
+                    discount(fit, self.calibration.isolation_baseline.get(rule.id, 0.0), len(w.block.t) - w.k_on)
                     fits.append(fit)
             ranked = rank(fits, self.rules)
             if ranked:
