@@ -231,7 +231,8 @@ def test_calibration_reports_its_progress_through_the_held_out_fits():
     assert any("held-out residuals" in n and "3 fits" in n for n in notes)
     assert said[:3] == ["residuals of h51 (1 of 3)", "residuals of h52 (2 of 3)", "residuals of h53 (3 of 3)"]
     assert said[3:] == ["model-error maps", "held-out maps 1 of 3", "held-out maps 2 of 3", "held-out maps 3 of 3",
-                        "thresholds"]
+                        "thresholds", "isolation on healthy windows of h51 (1 of 3)",
+                        "isolation on healthy windows of h52 (2 of 3)", "isolation on healthy windows of h53 (3 of 3)"]
 
 
 def test_uncalibrated_rig_says_so():

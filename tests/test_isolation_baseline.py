@@ -28,7 +28,7 @@ def test_discount_takes_the_healthy_gain_over_the_window_and_says_so():
     discount(fit, 0.25, 2000)
     assert fit.score == pytest.approx(500.0)
     assert fit.details["healthy_gain"] == pytest.approx(500.0)
-    assert "healthy logs" in fit.evidence[-1]
+    assert len(fit.evidence) == 1 and "healthy logs" in fit.evidence[0]
     untouched = CandidateFit(_rule("leakage/chamber_p/external"), 1000.0, 1e-7, 1e-8)
     discount(untouched, 0.0, 2000)  # a candidate that gains nothing on healthy logs
     assert untouched.score == 1000.0 and not untouched.evidence

@@ -491,7 +491,7 @@ def calibrate(logs: Iterable[tuple[str, ActuatorLog, float | None]], rig: Rig, *
     if rates:
         top = max(rates, key=rates.get)
         notes.append(f"isolation: what each candidate fault gains on these healthy logs (model error it soaks up) is "
-                     f"not counted after an alarm; the most, {top}, {rates[top]:.3g} per sample")
+                     f"not counted after an alarm; the most, {top}, {rates[top]:.3g} of log-likelihood a sample")
     if BALANCE in norms and math.isfinite(draw_max):
         notes.append(f"the chambers' balance (the leak test) is tested while the valve draws up to {100 * draw_max:.0f} % of "
                      f"its full-open flow from the supply, {DRAW_MARGIN:g} x the largest draw of these logs: a supply droops "

@@ -94,5 +94,6 @@ def discount(fit: CandidateFit, rate: float, n_post: int) -> None:
     healthy = rate * n_post
     fit.score -= healthy
     fit.details["healthy_gain"] = healthy
-    fit.evidence.append(f"of which {healthy:.1f} is what it gains on this rig's healthy logs over as long a window "
-                        "(the model error it soaks up, learnt by calibration) and is not counted")
+    # right after the likelihood gain it qualifies, before any verdict on the size
+    fit.evidence.insert(1, f"of which {healthy:.1f} is what it gains on this rig's healthy logs over as long a window "
+                           "(the model error it soaks up, learnt by calibration) and is not counted")
