@@ -181,3 +181,48 @@ def test_resting_on_a_stop_the_filters_pressures_follow_the_readings(square):
     for col in (1, 2):
         gap = np.abs(prep.block.Y[mid, col] - zs[mid, col - 1])
         assert np.median(gap) < 5e3 and gap.max() < 30e3  # Pa
+
+
+def test_a_position_stuck_on_a_stop_is_not_masked_once_the_valve_drives_the_piston_away():
+    """stages.AWAY_S: the contact test trusts the position reading, so a reading stuck at a stop's
+    value looked like a piston resting there for ever, and everything after it was masked. The
+    piston leaves when the square wave drives it away, the reading does not: AWAY_S after that
+    command the samples are judged, and the stuck sensor is found."""
+    from dataclasses import replace
+
+    from pneudiag.engine.stages import AWAY_OPENING, AWAY_S
+
+    base = Rig()
+    stroke = base.cylinder.stroke_m
+    # the module's square, driven harder: the valve 40 % open each way (the other one's 20 % is below AWAY_OPENING)
+    log0, _ = simulate(base, SimConfig(profile="square", duration_s=20.0, seed=7, frequency_hz=0.2, amplitude_v=2.0))
+    square = log0.actuator()
+    a, b = _rest(square, stroke, 8.0)
+    onset = a + 0.1
+    t = square.time_s
+    y = np.array(square["position"], dtype=float)
+    y[t >= onset] = y[np.searchsorted(t, onset)]  # held at the reading resting on the stop
+    stuck = replace(square, signals={**square.signals, "position": y})
+    model = ActuatorModel(base)
+    u = np.clip((stuck["valve_cmd"] - model.null_v) / model.half_range_v, -1.0, 1.0)
+    off = u >= AWAY_OPENING if y[-1] < 0.5 * stroke else u <= -AWAY_OPENING  # what drives it off that stop
+    away = np.flatnonzero((t > b - 0.5) & off)[0]
+    assert t[away] < b + 0.05  # and the healthy piston leaves within it (b: its rest's end)
+    dt = float(np.median(np.diff(t)))
+    m = CausalMask(stroke, dt, True, calibration_for(base).end_stops)
+    m.restart(float(t[0]), after_gap=False)
+    Y = np.column_stack([stuck[c] for c in ("position", "pressure_p", "pressure_n", "acceleration")])
+    mask = m.push(t, y, u, Y)
+    assert mask[(t > onset) & (t < t[away] + AWAY_S - 0.01)].all()  # on the stop, and not yet held long against the valve
+    judged = (t > t[away] + AWAY_S + 0.01) & (t < t[away] + AWAY_S + 0.3)
+    assert (~mask[judged]).all()
+    log = Log(source="stuck", time_s=t, actuators={stuck.name: stuck})
+    res = next(Analyzer(base, load_rules()).analyze_log(log, "stuck"))
+    assert res.faults
+    f = res.faults[0]
+    assert t[away] + AWAY_S <= f.detected_s <= t[away] + AWAY_S + 0.5
+    # Its name needs the accelerometer to show that the piston moved while the reading held
+    # (isolate.MOVING_SIGMAS: else the reading is a piston resting on the stop, as behind a stuck
+    # spool); this rig's gentle 40 % stroke never reaches 5 sigma of its noise in the judged samples,
+    # so the sensor is not called stuck here. Foreign rig f5's piston, slamming into its other stop,
+    # is (BENCHMARKS.md, "A stop held against the valve is no contact").

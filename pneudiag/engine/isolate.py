@@ -28,7 +28,7 @@ from ..model.valve import orifice_flow
 from .ekf import HYP_NONE, ekf_run_inputs
 from .generator import Block, FilterTuning, measurement_variances
 from .hypotheses import ESTIMATORS, Estimator
-from .lpv import NZ, SENSORS, scale_vector
+from .lpv import NZ, SENSORS, STOP_BAND_M, scale_vector
 from .rules import FaultRule, Rules
 
 AIR_DENSITY_ANR = 1.185  # kg/m^3 at 20 degC, 1 atm, 65 % RH (ISO 8778 ANR), for l/min (ANR)
@@ -40,6 +40,13 @@ STUCK_SEARCH_S = 1.0  # a stuck reading's run may start this long after the esti
 # about a fault: on foreign rig f3 a nominal chamber-n leak was named a position gain of -0.05 %
 # (0.3 sd from zero), with a larger gain than the leak's own fit (66 sd from zero; dev run).
 SIZE_Z_MIN = 2.0
+# The piston moved while a reading held: at least MOVING_SAMPLES acceleration readings beyond
+# MOVING_SIGMAS of the accelerometer's noise from their median (at rest noise alone puts one sample
+# in ~2 million there; foreign rig f5's piston slamming into its other stop put 18 of a 1928-sample
+# run there). A gentle stroke may stay below it (the seed rig's 40 % open square peaks at 4 sigma):
+# then nothing proves the piston moved, and a reading held on a stop is not called stuck.
+MOVING_SIGMAS = 5.0
+MOVING_SAMPLES = 5
 
 
 @dataclass
@@ -196,6 +203,17 @@ def _zeros_between_far_readings(y: np.ndarray, level: float) -> tuple[np.ndarray
     return zeros, zeros | (nonzero & (vals > level))
 
 
+def _moving(w: Window, post: np.ndarray, a: int, run: int, model: ActuatorModel) -> bool:
+    """Whether the acceleration readings over the run [a, a + run) of post's finite samples say the
+    piston moved (MOVING_SIGMAS, MOVING_SAMPLES). True where the acceleration is not logged (nothing tells)."""
+    acc = w.block.Y[w.k_on:, 3][np.isfinite(post)][a:a + run]
+    acc = acc[np.isfinite(acc)]
+    if len(acc) < MOVING_SAMPLES:
+        return True
+    level = MOVING_SIGMAS * math.sqrt(measurement_variances(model)[3])
+    return int(np.count_nonzero(np.abs(acc - np.median(acc)) > level)) >= MOVING_SAMPLES
+
+
 def _signal_test(est: Estimator, rule: FaultRule, w: Window, model: ActuatorModel) -> CandidateFit | None:
     c = est.hyp_index
     y = w.block.Y[:, c].copy()
@@ -222,6 +240,10 @@ def _signal_test(est: Estimator, rule: FaultRule, w: Window, model: ActuatorMode
         z = z[np.isfinite(post)][a:a + run]
         surprise = float(np.nanmean(np.abs(z))) if np.isfinite(z).any() else 0.0
         fin = fin[a:]
+        if c == 0 and not STOP_BAND_M <= fin[0] <= model.stroke - STOP_BAND_M and not _moving(w, post, a, run, model):
+            # One reading on a stop while the accelerometer says the piston is still: a piston resting
+            # there (held against the valve by a stuck spool, which stages.AWAY_S judges), no stuck sensor.
+            return None
         # A noisy sensor (noise >= its quantum) repeating one value 200 times is no accident.
         if run >= 50 and run >= 0.5 * len(fin) and (surprise > 1.0 or run >= 200):
             return CandidateFit(rule, float(run), None, None, True, 1.0, decisive=True, evidence=
@@ -259,8 +281,14 @@ def _signal_test(est: Estimator, rule: FaultRule, w: Window, model: ActuatorMode
             # Zero is an honest reading of a quantised sensor near zero: a dropout is zeros far
             # more often than before the onset, where the model disagrees with them.
             base_share = float(np.mean(before == 0.0)) if len(before) else 0.0
-            # a position of exactly zero away from the stop is also far from the model
-            impossible = fin & (post == 0.0) & (np.abs(np.nan_to_num(z)) > 3.0)
+            # a position of exactly zero away from the stop is also far from the model; zeros among
+            # readings within the low stop's band are the stop's (a piston resting on it, which
+            # stages.AWAY_S judges when the valve drives it away: a stuck spool), not a dropout's,
+            # which break off readings beyond it
+            # (the window's ends count as far readings: a dropout may run into either)
+            far = (_zeros_between_far_readings(np.concatenate([[1e9], post, [1e9]]), STOP_BAND_M)[0][1:-1]
+                   if c == 0 else post == 0.0)
+            impossible = fin & (post == 0.0) & far & (np.abs(np.nan_to_num(z)) > 3.0)
             share = float(impossible.sum() / fin.sum())
             plausible = share > 0.02 and impossible.sum() >= 5 and share > 2.0 * base_share + 0.02
             share = max(share - base_share, 0.0)

@@ -55,6 +55,16 @@ OSC_OPENING = 0.98
 OSC_TAU_S = 1.0
 OSC_REVERSALS_HZ = 4.0
 OSC_SATURATED = 0.25
+# A piston does not rest on a stop while the valve drives it away: reading a stop's position
+# with the valve commanded at least AWAY_OPENING away from that stop for longer than AWAY_S is
+# no contact, and is not masked. The contact test trusts the position reading, so without this a
+# position sensor stuck at a stop's reading, or a spool stuck while the piston rests on a stop,
+# masked everything after it: foreign rig f5's open-loop square, both nominal faults missed with
+# 100 % of the 12 s after the onset masked. On healthy 120 s logs of the five foreign rigs and
+# four profiles the piston left within 0.26 s of such a command (f2 square; f3, 10 kg, 0.11 s);
+# the two faults held 1.14 s and 0.78 s (dev runs, BENCHMARKS.md "A stop held against the valve").
+AWAY_OPENING = 0.3
+AWAY_S = 0.5
 
 
 @njit(cache=True)
@@ -130,6 +140,7 @@ COUNT_KEYS = ("filter start-up", "end-stop contact", "missing samples", "time ga
 # mask_state's limit-cycle part: the last limit (-1, 0 none, +1), the running reversal rate and
 # saturated share, and the running weight of what has been seen (1 - (1 - a)^k after k samples)
 OSC_STATE = 13 + RING_MAX
+AWAY_STATE = OSC_STATE + 4  # samples in a row read on a stop with the valve commanded away from it
 
 
 @njit(cache=True)
@@ -168,7 +179,7 @@ def causal_mask(t, x, u, Y, stroke, dt, hold, state, clock, counts):
     (NaN where no command is logged); clock (2,): the start of the current filter run and whether
     it follows a time gap (0/1); counts (5,): samples masked for each of COUNT_KEYS, added to. A
     sample is masked in the start-up (t - t_start < WARMUP_S), in end-stop contact and its hold
-    (_contact_causal), while the loop is in a limit cycle (_oscillation_into), and where no sensor
+    (_contact_causal) unless the valve has driven the piston away from that stop for AWAY_S, while the loop is in a limit cycle (_oscillation_into), and where no sensor
     reads (all NaN); each is counted under the first of these reasons that applies.
     """
     mask = np.empty(t.shape[0], dtype=np.bool_)
@@ -195,10 +206,17 @@ def causal_mask_into(t, x, u, Y, stroke, dt, hold, state, clock, counts, mask, c
         clock[1] = 0.0
     if x.shape[0] > 0:
         _contact_causal_into(x, stroke, dt, hold, state, contact, held)
+        away, limit = state[AWAY_STATE], AWAY_S / dt
         for i in range(n):
-            if held[i] and not mask[i]:
+            ui = u[i]
+            if contact[i] and np.isfinite(ui) and (ui <= -AWAY_OPENING if x[i] > 0.5 * stroke else ui >= AWAY_OPENING):
+                away += 1.0
+            else:
+                away = 0.0
+            if held[i] and not mask[i] and not away > limit:  # held against the valve: no contact (AWAY_S)
                 counts[1] += 1
                 mask[i] = True
+        state[AWAY_STATE] = away
     _oscillation_into(u, dt, state, mask, counts)
     for i in range(n):
         gap = True
@@ -218,7 +236,7 @@ def mask_state(end_stops: dict | None = None) -> np.ndarray:
     get = lambda k: float(e.get(k, np.nan))  # noqa: E731
     head = [np.nan, 0.0, 0.0, 1e18, 0.0, get("low_m"), get("low_tol_m"), get("high_m"), get("high_tol_m"), 0.0, -1.0,
             get("still_m"), 0.0]
-    return np.concatenate([np.array(head), np.full(RING_MAX, np.nan), np.zeros(4)])  # OSC_STATE: nothing seen yet
+    return np.concatenate([np.array(head), np.full(RING_MAX, np.nan), np.zeros(5)])  # OSC_STATE, AWAY_STATE: nothing yet
 
 
 class CausalMask:
