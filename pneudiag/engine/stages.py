@@ -179,8 +179,9 @@ def causal_mask(t, x, u, Y, stroke, dt, hold, state, clock, counts):
     (NaN where no command is logged); clock (2,): the start of the current filter run and whether
     it follows a time gap (0/1); counts (5,): samples masked for each of COUNT_KEYS, added to. A
     sample is masked in the start-up (t - t_start < WARMUP_S), in end-stop contact and its hold
-    (_contact_causal) unless the valve has driven the piston away from that stop for AWAY_S, while the loop is in a limit cycle (_oscillation_into), and where no sensor
-    reads (all NaN); each is counted under the first of these reasons that applies.
+    (_contact_causal) unless the valve has driven the piston away from that stop for AWAY_S, while
+    the loop is in a limit cycle (_oscillation_into), and where no sensor reads (all NaN); each is
+    counted under the first of these reasons that applies.
     """
     mask = np.empty(t.shape[0], dtype=np.bool_)
     contact = np.empty(x.shape[0], dtype=np.bool_)
