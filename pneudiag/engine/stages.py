@@ -62,7 +62,7 @@ OSC_SATURATED = 0.25
 # masked everything after it: foreign rig f5's open-loop square, both nominal faults missed with
 # 100 % of the 12 s after the onset masked. On healthy 120 s logs of the five foreign rigs and
 # four profiles the piston left within 0.26 s of such a command (f2 square; f3, 10 kg, 0.11 s);
-# the two faults held 1.14 s and 0.78 s (dev runs, BENCHMARKS.md "A stop held against the valve").
+# the two faults held 1.14 s and 0.78 s (benchmarks/stop_away.py; BENCHMARKS.md "A stop held against the valve").
 AWAY_OPENING = 0.3
 AWAY_S = 0.5
 
